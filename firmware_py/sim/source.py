@@ -5,6 +5,11 @@ The contract (docs/ARCHITECTURE.md): ``Callable[[int], tuple[Vec3, Vec3]]``, clo
 from ``inverse.unit_outputs`` or with ``errors.apply(..., quantise=False)``) are interpolated
 linearly between samples; before the first sample the first is held, after the last the last
 (every scenario ends at rest). Pure Python floats per call: the fakes call this inside the cycle.
+
+A source also has ``batch(t_ns)``: the same function over an int64 array of K times, returning
+a (6, K) float64 array (rate x, y, z, then specific force x, y, z) with the same floats a call
+per time returns (the same IEEE operations on the same operands). A fake with no faults uses it to compute its
+output registers for many sample instants at once.
 """
 
 from __future__ import annotations
@@ -60,6 +65,24 @@ def unit_source(
             (p3 + f * (q3 - p3), p4 + f * (q4 - p4), p5 + f * (q5 - p5)),
         )
 
+    def batch(t_ns: np.ndarray) -> np.ndarray:
+        x = (np.asarray(t_ns, dtype=np.int64) - t0_ns) * per_ns
+        inside = (x > 0.0) & (x < last)
+        i = np.floor(np.where(inside, x, 0.0))
+        f = x - i
+        k = i.astype(np.intp)
+        # Channel-major (6, K): each channel's arithmetic runs over contiguous memory.
+        p = rows.take(k, axis=0).T.copy()
+        q = rows.take(np.minimum(k + 1, last), axis=0).T.copy()
+        q -= p
+        q *= f
+        q += p  # p + f·(q − p), as a call computes it
+        if not inside.all():
+            q[:, x <= 0.0] = rows[0][:, None]
+            q[:, x >= last] = rows[last][:, None]
+        return q
+
+    source.batch = batch  # type: ignore[attr-defined]
     return source
 
 

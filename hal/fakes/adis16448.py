@@ -19,6 +19,9 @@ Written from the datasheet facts, not from the driver. Behaviour where HARDWARE.
   taken at n × 2**D / 819.2 s / (1 + ``clock_error_ppm`` · 1e-6) on the shared clock (the
   internal clock's tolerance: default 0 = exact). A read returns the latest output, computed
   only when a read asks for it (cost per read independent of the rate).
+- With no faults and a motion source that has ``batch`` (``firmware_py.sim.source``), the
+  outputs of ``BLOCK_SAMPLES`` instants at a time are computed at once (numpy, the same floats
+  and the same rounding as one at a time) and a burst serves its words from that block.
 - The Bartlett filter (SENS_AVG [2:0]) and any averaging in the decimation are not emulated:
   outputs are unfiltered samples of the motion at the update instants, quantised to the LSB and
   saturated at ±1000 °/s, ±18 g; the real filter's group delay is not modelled.
@@ -29,6 +32,8 @@ from __future__ import annotations
 import errno
 import math
 import struct
+
+import numpy as np
 
 from hal.clock import Clock
 from hal.fakes.faults import FaultHost, MotionSource, Vec3, quantise
@@ -63,6 +68,8 @@ _WRITABLE = frozenset(
 )
 
 _CRC_LOT = 0x1824
+BLOCK_SAMPLES = 2048  # output instants computed at once: 2.5 s at 819.2 SPS, 48 KB
+_ROUND = 1.5 * 2.0**52
 
 
 def _crc_bit_serial(data: bytes) -> int:
@@ -102,6 +109,15 @@ def _table16() -> list[int]:
         t = _TABLE
         _TABLE16[:] = [((r := (x >> 8) ^ t[x & 0xFF]) >> 8) ^ t[r & 0xFF] for x in range(65536)]
     return _TABLE16
+
+
+_TABLE16_ARRAY: list[np.ndarray] = []
+
+
+def _table16_array() -> np.ndarray:
+    if not _TABLE16_ARRAY:
+        _TABLE16_ARRAY.append(np.array(_table16(), dtype=np.intp))
+    return _TABLE16_ARRAY[0]
 
 
 def _crc_words(words: tuple[int, ...]) -> int:
@@ -179,6 +195,14 @@ class FakeAdis16448(FaultHost):
         self.pressure_mbar = pressure_mbar
         self._slow_key: tuple[object, ...] | None = None
         self._slow = (0, 0, 0, 0, 0)
+        self._batch = getattr(motion, "batch", None)
+        # The block: output instants [_blk_lo, _blk_hi) at period _blk_period_s, 24 bytes each
+        # (11 words and their CRC, big-endian as on MISO), for slow words _blk_slow.
+        self._blk = b""
+        self._blk_lo = 0
+        self._blk_hi = 0
+        self._blk_period_s = 0.0
+        self._blk_slow: tuple[object, ...] | None = None
         self.mode = 0  # spidev opens in mode 0
         self.max_speed_hz = 500_000
         self.frames = 0  # transfers seen (for tests and the bench)
@@ -288,6 +312,46 @@ class FakeAdis16448(FaultHost):
         mx, my, mz, baro, temp = self._slow
         return (gx, gy, gz, ax, ay, az, mx, my, mz, baro, temp)
 
+    def _fill_block(self, idx: int, period_s: float) -> None:
+        """Outputs ``idx`` .. ``idx + BLOCK_SAMPLES − 1`` at once: ``_compute`` without faults,
+        element by element the same operations (instants, interpolation, round half to even,
+        saturation), then the burst CRC per sample."""
+        assert self._batch is not None
+        k = np.arange(idx, idx + BLOCK_SAMPLES, dtype=np.int64)
+        m = self._batch(np.rint(k * period_s * 1e9).astype(np.int64))  # (6, K)
+        if not np.isfinite(m).all():  # round() would raise on these one at a time
+            raise ValueError(f"motion source gave a non-finite value in samples {idx}.."
+                             f"{idx + BLOCK_SAMPLES - 1}")
+        g = m[:3]
+        a = m[3:]
+        g *= _LSB_PER_RAD_S
+        a *= _LSB_PER_MPS2
+        # Saturate, then round half to even (adding and removing 1.5·2**52 leaves the nearest
+        # integer, as round() gives, for |x| < 2**51): with integer bounds the order is moot.
+        np.maximum(g, -_GYRO_FS, out=g)
+        np.minimum(g, _GYRO_FS, out=g)
+        np.maximum(a, -_ACCEL_FS, out=a)
+        np.minimum(a, _ACCEL_FS, out=a)
+        m += _ROUND
+        m -= _ROUND
+        w = np.empty((12, BLOCK_SAMPLES), dtype=np.intp)
+        w[:6] = m
+        self._slow_words()
+        w[6:11] = np.array(self._slow, dtype=np.intp)[:, None]
+        w[:11] &= 0xFFFF
+        t16 = _table16_array()
+        r = t16.take(0xFFFF ^ w[0])
+        for c in range(1, 11):
+            r ^= w[c]
+            r = t16.take(r)
+        r = ~r & 0xFFFF
+        w[11] = ((r & 0xFF) << 8) | (r >> 8)
+        self._blk = w.T.astype(">u2").tobytes()
+        self._blk_lo = idx
+        self._blk_hi = idx + BLOCK_SAMPLES
+        self._blk_period_s = period_s
+        self._blk_slow = (self.mag_gauss, self.pressure_mbar, self.temp_c)
+
     def _read_register(self, addr: int, now: int) -> int:
         if addr in _OUTPUTS:
             return self._outputs(now)[_OUTPUTS.index(addr)]
@@ -350,6 +414,21 @@ class FakeAdis16448(FaultHost):
             d = (regs[_SMPL_PRD] >> 8) & 0x1F
             period_s = (1 << d) / _INTERNAL_HZ / (1.0 + self.clock_error_ppm * 1e-6)
             idx = math.floor(now * 1e-9 / period_s + 1e-9)
+            if self._batch is not None:
+                if not (self._blk_lo <= idx < self._blk_hi and period_s == self._blk_period_s
+                        and self._blk_slow == (self.mag_gauss, self.pressure_mbar, self.temp_c)):
+                    self._fill_block(idx, period_s)
+                diag = regs[_DIAG_STAT]
+                if self.diag_clear_on_read:
+                    regs[_DIAG_STAT] = 0
+                j = 24 * (idx - self._blk_lo)
+                idle = self.idle_word
+                rx = [idle >> 8, idle & 0xFF, diag >> 8, diag & 0xFF]
+                rx += self._blk[j : j + 24 if regs[_MSC_CTRL] & 0x0010 else j + 22]
+                n = len(data)
+                if len(rx) >= n:
+                    return rx if len(rx) == n else rx[:n]
+                return rx + [0] * (n - len(rx))
             if idx != self._sample_idx:
                 self._sample_idx = idx
                 self._words = self._compute(round(idx * period_s * 1e9))

@@ -1,4 +1,5 @@
-"""hal imports nothing else of the project, and only hal.linux names the bus libraries."""
+"""hal imports nothing else of the project, only the fakes use numpy, and only hal.linux names
+the bus libraries."""
 
 import ast
 from pathlib import Path
@@ -23,7 +24,11 @@ def _imports(path: Path) -> set[str]:
 def test_hal_imports_only_itself_and_stdlib():
     for path in HAL.rglob("*.py"):
         got = _imports(path)
-        assert not got & {"firmware_py", "protocol", "host", "numpy"}, path
+        assert not got & {"firmware_py", "protocol", "host"}, path
+        # The drivers run on the Pi on floats alone; the fakes (bench equipment, never loaded
+        # on the Pi) may compute their outputs with numpy.
+        if "fakes" not in path.relative_to(HAL).parts:
+            assert "numpy" not in got, path
         if path.name != "linux.py":
             assert not got & {"spidev", "smbus2"}, path
 

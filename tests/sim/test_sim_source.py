@@ -34,3 +34,20 @@ def test_one_source_per_unit_and_bad_shapes():
         source.unit_sources(g, a, 100.0)
     with pytest.raises(ValueError, match="rate_hz"):
         source.unit_source(g, a, 0.0)
+
+
+def test_batch_is_the_per_call_function_to_the_bit():
+    rng = np.random.default_rng(3)
+    g = rng.normal(0.0, 0.3, (400, 3))
+    a = rng.normal(0.0, 2.0, (400, 3)) + (0.0, 0.0, 9.8)
+    t0 = 1_234_567_891
+    src = source.unit_source(g, a, 100.0, t0_ns=t0)
+    # Before the start, at and between samples, the last sample, after the end.
+    t = np.concatenate((t0 - rng.integers(1, 10**9, 50), t0 + rng.integers(0, 4 * 10**9, 2000),
+                        t0 + np.arange(0, 4_000_000_001, 10_000_000)[-3:],
+                        t0 + np.array([0, 3_990_000_000, 5 * 10**9])))
+    rows = src.batch(t)  # type: ignore[attr-defined]
+    assert rows.shape == (6, len(t))
+    for ti, row in zip(t.tolist(), rows.T.tolist()):
+        w, f = src(ti)
+        assert list(w + f) == row, ti

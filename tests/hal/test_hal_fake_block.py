@@ -1,0 +1,75 @@
+"""The ADIS16448 fake's block path (outputs of many instants computed at once) answers every
+burst with exactly the bytes of its one-sample-at-a-time path."""
+
+import numpy as np
+import pytest
+
+from firmware_py.sim.source import unit_source
+from hal.clock import VirtualClock
+from hal.fakes.adis16448 import BLOCK_SAMPLES, FakeAdis16448
+
+BURST = [0x3E, 0x00] + [0] * 26
+
+
+def _pair(g, a, t0_ns=0, **kw):
+    clock = VirtualClock(t0_ns)
+    src = unit_source(g, a, 100.0, t0_ns)
+    block = FakeAdis16448(src, clock, **kw)
+    scalar = FakeAdis16448(lambda t: src(t), clock, **kw)  # no ``batch``: one sample per read
+    for dev in (block, scalar):
+        dev.mode = 3
+        dev.max_speed_hz = 1_000_000
+    return clock, block, scalar
+
+
+def _motion(n=3000, seed=5, scale=1.0):
+    rng = np.random.default_rng(seed)
+    g = rng.normal(0.0, 0.5 * scale, (n, 3))
+    a = rng.normal(0.0, 3.0 * scale, (n, 3)) + (0.0, 0.0, 9.80665)
+    return g, a
+
+
+@pytest.mark.parametrize("crc_lot", [0x1824, 0x0001])
+def test_block_bursts_equal_scalar_bursts(crc_lot):
+    g, a = _motion()
+    clock, block, scalar = _pair(g, a, t0_ns=7_000_000_123, lot_id1=crc_lot)
+    assert block._batch is not None and scalar._batch is None
+    rng = np.random.default_rng(1)
+    # Reads at a jittered 100 Hz over more than two blocks, past the end of the motion.
+    for _ in range(round(2.4 * BLOCK_SAMPLES / 8.192) + 400):
+        clock.advance_ns(int(rng.integers(9_000_000, 11_000_000)))
+        assert block.xfer2(list(BURST)) == scalar.xfer2(list(BURST))
+    assert block._blk_lo > BLOCK_SAMPLES  # more than one block was filled
+    # Short and long bursts are cut or padded the same way.
+    for length in (4, 26, 40):
+        clock.advance_ns(10_000_000)
+        assert block.xfer2([0x3E, 0x00] + [0] * (length - 2)) == scalar.xfer2(
+            [0x3E, 0x00] + [0] * (length - 2))
+
+
+def test_block_follows_saturation_rate_and_environment_changes():
+    g, a = _motion(scale=40.0)  # beyond ±1000 °/s and ±18 g: saturation at the range
+    clock, block, scalar = _pair(g, a)
+    outs = []
+    for step in range(300):
+        clock.advance_ns(10_000_000)
+        if step == 100:
+            for dev in (block, scalar):
+                dev.temp_c = 40.0
+                dev.regs[0x36] = (2 << 8) | 1  # SMPL_PRD: D = 2, 204.8 SPS
+        got = block.xfer2(list(BURST))
+        assert got == scalar.xfer2(list(BURST)), step
+        outs.append(got)
+    gyro = np.frombuffer(bytes(b for o in outs for b in o[4:10]), dtype=">i2")
+    assert gyro.max() == 25000 and gyro.min() == -25000  # the range was reached both ways
+    assert len({tuple(o[4:10]) for o in outs}) > 250  # and the outputs kept changing
+
+
+def test_faults_take_the_scalar_path():
+    g, a = _motion()
+    clock, block, scalar = _pair(g, a)
+    for dev in (block, scalar):
+        dev.add_fault("gyro-bias-step", 0.5, None, 0.01)
+    for _ in range(100):
+        clock.advance_ns(10_000_000)
+        assert block.xfer2(list(BURST)) == scalar.xfer2(list(BURST))
