@@ -231,11 +231,13 @@ class Adis16448:
         self.stuck_reads = stuck_reads
         self.crc_enabled = False
         self.info: DeviceInfo | None = None
-        self._burst_tx: list[int] = [0x3E, 0x00] + [0] * (2 * _BURST_WORDS)
+        # A tuple: spidev writes its answer into a list it is given (hal.bus.SpiBus).
+        self._burst_tx: tuple[int, ...] = (0x3E, 0x00) + (0,) * (2 * _BURST_WORDS)
         self._all_ff = b"\xff" * (2 * _BURST_WORDS)
         self._all_00 = bytes(2 * _BURST_WORDS)
-        self._unpack = struct.Struct(">H11h").unpack_from
-        self._unpack_u = struct.Struct(">13H").unpack_from
+        # Bursts are decoded as received: the first word answers the previous frame.
+        self._unpack = struct.Struct(">2xH11h").unpack_from
+        self._unpack_u = struct.Struct(">2x13H").unpack_from
         self._t16 = _crc_table16()  # built now, not inside the first timed read
         self._stuck = StuckDetector(stuck_reads, "bursts")
 
@@ -372,7 +374,7 @@ class Adis16448:
             )
         self.crc_enabled = crc_on
         words = _BURST_WORDS + (1 if crc_on else 0)
-        self._burst_tx = [0x3E, 0x00] + [0] * (2 * words)
+        self._burst_tx = (0x3E, 0x00) + (0,) * (2 * words)
         self._all_ff = b"\xff" * (2 * words)
         self._all_00 = bytes(2 * words)
         self.info = DeviceInfo(
@@ -390,14 +392,15 @@ class Adis16448:
     # --- sample --------------------------------------------------------------------------------
 
     def _burst(self) -> bytes:
+        """One burst's bytes as received, the previous frame's answer first."""
         self._stall()
         try:
-            rx = self.spi.xfer2(list(self._burst_tx))
+            rx = self.spi.xfer2(self._burst_tx)
         except OSError as exc:
             raise BusError(exc.errno, f"SPI burst failed: {exc.strerror or exc}") from exc
         finally:
             self._last_xfer_ns = self.clock.monotonic_ns()
-        return bytes(rx[2:])
+        return bytes(rx)
 
     def read(self) -> ImuSample:
         """One burst (retried once on a CRC mismatch) decoded into SI, in the unit's axes."""
@@ -408,14 +411,14 @@ class Adis16448:
         if t_ns < self._last_xfer_ns + self._stall_ns:
             self._stall()
         try:
-            rx = self.spi.xfer2(list(self._burst_tx))
+            rx = self.spi.xfer2(self._burst_tx)
         except OSError as exc:
             raise BusError(exc.errno, f"SPI burst failed: {exc.strerror or exc}") from exc
         finally:
             self._last_xfer_ns = clock.monotonic_ns()
-        raw = bytes(rx[2:])
+        raw = bytes(rx)
         if self.crc_enabled:
-            if len(raw) < 26:
+            if len(raw) < 28:
                 return self._read_retry(raw, t_ns)
             t = self._t16
             (_, w1, w2, w3, w4, w5, w6, w7, w8, w9, w10, w11, crc) = self._unpack_u(raw)
@@ -436,15 +439,16 @@ class Adis16448:
         return self._decode(raw, t_ns, SampleFlag.CRC_RETRIED)
 
     def _crc_ok(self, raw: bytes) -> bool:
-        if len(raw) < 26:
+        if len(raw) < 28:
             return False
         words = self._unpack_u(raw)
         return burst_crc_words(words[1:12]) == words[12]
 
     def _decode(self, raw: bytes, t_ns: int, flags: int) -> ImuSample:
-        if raw == self._all_ff or raw == self._all_00:
+        body = raw[2:]
+        if body == self._all_ff or body == self._all_00:
             raise DeviceNotFoundError(
-                f"burst read all 0x{raw[0]:02X}: nothing drives MISO (power, wiring, CS)"
+                f"burst read all 0x{body[0]:02X}: nothing drives MISO (power, wiring, CS)"
             )
         if self.stuck_reads is not None:
             self._stuck.check(raw)

@@ -6,17 +6,21 @@ Drivers take already opened objects with these methods; ``hal.linux`` opens real
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any, Protocol, runtime_checkable
 
 
 @runtime_checkable
 class SpiBus(Protocol):
-    """The ``spidev.SpiDev`` subset: one ``xfer2`` is one transfer with CS held low."""
+    """The ``spidev.SpiDev`` subset: one ``xfer2`` is one transfer with CS held low.
+
+    spidev writes the answer into a list it is given and returns that list; a tuple it leaves
+    alone and answers with a new tuple (``hal.fakes.spi``)."""
 
     max_speed_hz: int
     mode: int
 
-    def xfer2(self, data: list[int]) -> list[int]: ...
+    def xfer2(self, data: Sequence[int]) -> Sequence[int]: ...
 
 
 @runtime_checkable

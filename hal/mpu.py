@@ -14,6 +14,7 @@ import errno
 import logging
 import math
 import struct
+from collections.abc import Sequence
 
 from hal.bus import I2cBus, SpiBus
 from hal.clock import Clock
@@ -405,7 +406,7 @@ class MpuSpi(_MpuBase):
             raise ConfigError("the MPU-6050 has no SPI interface: put it on I2C")
         self.spi = spi
 
-    def _xfer(self, data: list[int]) -> list[int]:
+    def _xfer(self, data: list[int]) -> Sequence[int]:
         try:
             return self.spi.xfer2(data)
         except OSError as exc:

@@ -32,11 +32,13 @@ from __future__ import annotations
 import errno
 import math
 import struct
+from collections.abc import Sequence
 
 import numpy as np
 
 from hal.clock import Clock
 from hal.fakes.faults import FaultHost, MotionSource, Vec3, quantise
+from hal.fakes.spi import xfer2_result
 
 _G0 = 9.80665
 _DEG_PER_LSB = 0.04
@@ -174,7 +176,8 @@ class FakeAdis16448(FaultHost):
         self.clock_error_ppm = clock_error_ppm
         self.clock = clock
         self._init_faults(seed)
-        _table16()  # the burst CRC's table, before the first burst
+        _table16()  # the burst CRC tables, before the first burst
+        _table16_array()
         self.prod_id = prod_id
         self.lot_id1 = lot_id1
         self.lot_id2 = lot_id2
@@ -401,7 +404,8 @@ class FakeAdis16448(FaultHost):
 
     # --- the bus -------------------------------------------------------------------------------
 
-    def xfer2(self, data: list[int]) -> list[int]:
+    def xfer2(self, data: Sequence[int]) -> list[int] | tuple[int, ...]:
+        """One transfer with CS held low; the answer comes back as spidev returns it."""
         now = self.clock.monotonic_ns()
         self.frames += 1
         if (not self.faults and self._pending is None and now >= self._busy_until
@@ -426,9 +430,9 @@ class FakeAdis16448(FaultHost):
                 rx = [idle >> 8, idle & 0xFF, diag >> 8, diag & 0xFF]
                 rx += self._blk[j : j + 24 if regs[_MSC_CTRL] & 0x0010 else j + 22]
                 n = len(data)
-                if len(rx) >= n:
-                    return rx if len(rx) == n else rx[:n]
-                return rx + [0] * (n - len(rx))
+                if len(rx) != n:
+                    rx = rx[:n] if len(rx) > n else rx + [0] * (n - len(rx))
+                return xfer2_result(data, rx)
             if idx != self._sample_idx:
                 self._sample_idx = idx
                 self._words = self._compute(round(idx * period_s * 1e9))
@@ -447,9 +451,13 @@ class FakeAdis16448(FaultHost):
                 rx = list(_PACK(self.idle_word, diag, w0, w1, w2, w3, w4, w5, w6, w7, w8, w9,
                                 w10))
             n = len(data)
-            if len(rx) >= n:
-                return rx if len(rx) == n else rx[:n]
-            return rx + [0] * (n - len(rx))
+            if len(rx) != n:
+                rx = rx[:n] if len(rx) > n else rx + [0] * (n - len(rx))
+            return xfer2_result(data, rx)
+        return xfer2_result(data, self._transfer(data, now))
+
+    def _transfer(self, data: Sequence[int], now: int) -> list[int]:
+        """``xfer2`` for everything but the loop's plain burst: faults, frames, start-up."""
         if self.faults:
             dead = self.active("dead", now)
             if dead is not None:

@@ -26,10 +26,12 @@ from __future__ import annotations
 import errno
 import math
 import struct
+from collections.abc import Sequence
 
 from hal.clock import Clock
 from hal.fakes.faults import FaultHost, MotionSource
 from hal.fakes.i2c import Nack
+from hal.fakes.spi import xfer2_result
 
 _G0 = 9.80665
 _WHO_AM_I = {"mpu6050": 0x68, "mpu6500": 0x70, "mpu9250": 0x71}
@@ -251,7 +253,11 @@ class _MpuSpiFront:
         self.mode = 0
         self.max_speed_hz = 500_000
 
-    def xfer2(self, data: list[int]) -> list[int]:
+    def xfer2(self, data: Sequence[int]) -> list[int] | tuple[int, ...]:
+        """One transfer with CS held low; the answer comes back as spidev returns it."""
+        return xfer2_result(data, self._transfer(data))
+
+    def _transfer(self, data: Sequence[int]) -> list[int]:
         mpu = self.mpu
         now = mpu.clock.monotonic_ns()
         n = len(data)

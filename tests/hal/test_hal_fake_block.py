@@ -73,3 +73,22 @@ def test_faults_take_the_scalar_path():
     for _ in range(100):
         clock.advance_ns(10_000_000)
         assert block.xfer2(list(BURST)) == scalar.xfer2(list(BURST))
+
+
+def test_fake_answers_as_spidev_does():
+    """A list comes back filled with the answer (the same object), a tuple is left alone and the
+    answer is a new tuple: a driver that kept one transmit list would send its last answer."""
+    g, a = _motion()
+    clock, block, _ = _pair(g, a)
+    clock.advance_ns(10_000_000)
+    tx = list(BURST)
+    rx = block.xfer2(tx)
+    assert rx is tx and tx[:2] == [0x00, 0x00] and any(tx[4:])
+    clock.advance_ns(10_000_000)
+    tx_t = tuple(BURST)
+    rx_t = block.xfer2(tx_t)
+    assert isinstance(rx_t, tuple) and tx_t == tuple(BURST) and any(rx_t[4:])
+    # The same list sent again is no longer a burst command: a register frame of 28 bytes,
+    # which the part flags as an SPI error and answers with 0xFF.
+    clock.advance_ns(10_000_000)
+    assert block.xfer2(tx) == [0xFF] * len(BURST)
