@@ -161,7 +161,9 @@ def build_subset(rotations: Sequence[np.ndarray], units: Sequence[int]) -> Subse
     The evaluator ``evaluate(z, b) -> (d, ss_held, ss_free)`` takes the full array's stacked
     measurements ``z`` (3N floats, unit-major) and this subset's baseline ``b`` (3n floats, a
     vector in the held space) and returns ``d = P'(z_S) − b`` (3n floats), ``‖d‖²`` and the
-    common-free part ``‖V d‖²``.
+    common-free part ``‖V d‖²``. The last is computed as ``‖d‖² − ‖M Σ_k d_k‖²``, which is
+    ``‖V d‖²`` because ``d`` is in the held space: a baseline with a component outside it (not
+    one made of residuals ``d`` or by ``p_held``) would not give ``‖V d‖²``.
     """
     units = tuple(units)
     rs = [np.asarray(rotations[k], dtype=float).reshape(3, 3) for k in units]
