@@ -20,8 +20,10 @@ Written from the datasheet facts, not from the driver. Behaviour where HARDWARE.
   internal clock's tolerance: default 0 = exact). A read returns the latest output, computed
   only when a read asks for it (cost per read independent of the rate).
 - With no faults and a motion source that has ``batch`` (``firmware_py.sim.source``), the
-  outputs of ``BLOCK_SAMPLES`` instants at a time are computed at once (numpy, the same floats
-  and the same rounding as one at a time) and a burst serves its words from that block.
+  outputs are computed ``BLOCK_READS`` at a time (numpy, the same floats and the same rounding
+  as one at a time) for the output instants the next bursts will read if they keep the last
+  interval between bursts (every instant when bursts come faster than two output periods); a
+  burst that reads another instant gets it computed alone, as without ``batch``.
 - The Bartlett filter (SENS_AVG [2:0]) and any averaging in the decimation are not emulated:
   outputs are unfiltered samples of the motion at the update instants, quantised to the LSB and
   saturated at ±1000 °/s, ±18 g; the real filter's group delay is not modelled.
@@ -29,6 +31,7 @@ Written from the datasheet facts, not from the driver. Behaviour where HARDWARE.
 
 from __future__ import annotations
 
+import bisect
 import errno
 import math
 import struct
@@ -70,7 +73,7 @@ _WRITABLE = frozenset(
 )
 
 _CRC_LOT = 0x1824
-BLOCK_SAMPLES = 2048  # output instants computed at once: 2.5 s at 819.2 SPS, 48 KB
+BLOCK_READS = 2048  # output instants computed at once: 20 s of 100 Hz bursts, 48 KB
 _ROUND = 1.5 * 2.0**52
 
 
@@ -199,13 +202,15 @@ class FakeAdis16448(FaultHost):
         self._slow_key: tuple[object, ...] | None = None
         self._slow = (0, 0, 0, 0, 0)
         self._batch = getattr(motion, "batch", None)
-        # The block: output instants [_blk_lo, _blk_hi) at period _blk_period_s, 24 bytes each
-        # (11 words and their CRC, big-endian as on MISO), for slow words _blk_slow.
+        # The block: output instants _blk_idx (ascending) at period _blk_period_s, 24 bytes
+        # each (11 words and their CRC, big-endian as on MISO), for slow words _blk_slow;
+        # _blk_pos is where the next burst is expected in it.
         self._blk = b""
-        self._blk_lo = 0
-        self._blk_hi = 0
+        self._blk_idx: list[int] = []
+        self._blk_pos = 0
         self._blk_period_s = 0.0
         self._blk_slow: tuple[object, ...] | None = None
+        self._last_burst_ns: int | None = None
         self.mode = 0  # spidev opens in mode 0
         self.max_speed_hz = 500_000
         self.frames = 0  # transfers seen (for tests and the bench)
@@ -315,16 +320,45 @@ class FakeAdis16448(FaultHost):
         mx, my, mz, baro, temp = self._slow
         return (gx, gy, gz, ax, ay, az, mx, my, mz, baro, temp)
 
-    def _fill_block(self, idx: int, period_s: float) -> None:
-        """Outputs ``idx`` .. ``idx + BLOCK_SAMPLES − 1`` at once: ``_compute`` without faults,
-        element by element the same operations (instants, interpolation, round half to even,
-        saturation), then the burst CRC per sample."""
+    def _block_words(self, idx: int, period_s: float, now: int) -> bytes:
+        """The 24 bytes of output ``idx`` when it is not where the block expected the burst."""
+        slow = (self.mag_gauss, self.pressure_mbar, self.temp_c)
+        if period_s == self._blk_period_s and slow == self._blk_slow:
+            pos = bisect.bisect_left(self._blk_idx, idx)
+            if pos < len(self._blk_idx) and self._blk_idx[pos] == idx:
+                self._blk_pos = pos + 1
+                return self._blk[24 * pos : 24 * pos + 24]
+            if pos < len(self._blk_idx):  # between two expected instants: this one alone
+                w = self._compute(round(idx * period_s * 1e9))
+                t = _TABLE16
+                r = t[t[t[t[t[t[t[t[t[t[t[0xFFFF ^ w[0]] ^ w[1]] ^ w[2]] ^ w[3]] ^ w[4]]
+                                    ^ w[5]] ^ w[6]] ^ w[7]] ^ w[8]] ^ w[9]] ^ w[10]]
+                r = ~r & 0xFFFF
+                return struct.pack(">12H", *w, ((r & 0xFF) << 8) | (r >> 8))
+        self._fill_block(idx, period_s, now)
+        self._blk_pos = 1
+        return self._blk[:24]
+
+    def _fill_block(self, idx: int, period_s: float, now: int) -> None:
+        """Outputs for the next ``BLOCK_READS`` bursts from output ``idx`` at once: ``_compute``
+        without faults, element by element the same operations (instants, interpolation,
+        round half to even, saturation), then the burst CRC per sample."""
         assert self._batch is not None
-        k = np.arange(idx, idx + BLOCK_SAMPLES, dtype=np.int64)
-        m = self._batch(np.rint(k * period_s * 1e9).astype(np.int64))  # (6, K)
+        last = self._last_burst_ns
+        step_ns = now - last if last is not None else 0
+        if step_ns >= 2e9 * period_s:
+            # Where bursts every step_ns from now will land (the loop's next reads).
+            t = now + step_ns * np.arange(BLOCK_READS, dtype=np.int64)
+            k = np.floor(t * 1e-9 / period_s + 1e-9).astype(np.int64)
+            k = k[k >= idx]
+            k[0] = idx
+        else:
+            k = np.arange(idx, idx + BLOCK_READS, dtype=np.int64)
+        n = len(k)
+        m = self._batch(np.rint(k * period_s * 1e9).astype(np.int64))  # (6, n)
         if not np.isfinite(m).all():  # round() would raise on these one at a time
             raise ValueError(f"motion source gave a non-finite value in samples {idx}.."
-                             f"{idx + BLOCK_SAMPLES - 1}")
+                             f"{int(k[-1])}")
         g = m[:3]
         a = m[3:]
         g *= _LSB_PER_RAD_S
@@ -337,7 +371,7 @@ class FakeAdis16448(FaultHost):
         np.minimum(a, _ACCEL_FS, out=a)
         m += _ROUND
         m -= _ROUND
-        w = np.empty((12, BLOCK_SAMPLES), dtype=np.intp)
+        w = np.empty((12, n), dtype=np.intp)
         w[:6] = m
         self._slow_words()
         w[6:11] = np.array(self._slow, dtype=np.intp)[:, None]
@@ -350,8 +384,7 @@ class FakeAdis16448(FaultHost):
         r = ~r & 0xFFFF
         w[11] = ((r & 0xFF) << 8) | (r >> 8)
         self._blk = w.T.astype(">u2").tobytes()
-        self._blk_lo = idx
-        self._blk_hi = idx + BLOCK_SAMPLES
+        self._blk_idx = k.tolist()
         self._blk_period_s = period_s
         self._blk_slow = (self.mag_gauss, self.pressure_mbar, self.temp_c)
 
@@ -419,16 +452,22 @@ class FakeAdis16448(FaultHost):
             period_s = (1 << d) / _INTERNAL_HZ / (1.0 + self.clock_error_ppm * 1e-6)
             idx = math.floor(now * 1e-9 / period_s + 1e-9)
             if self._batch is not None:
-                if not (self._blk_lo <= idx < self._blk_hi and period_s == self._blk_period_s
+                pos = self._blk_pos
+                blk_idx = self._blk_idx
+                if (pos < len(blk_idx) and blk_idx[pos] == idx and period_s == self._blk_period_s
                         and self._blk_slow == (self.mag_gauss, self.pressure_mbar, self.temp_c)):
-                    self._fill_block(idx, period_s)
+                    self._blk_pos = pos + 1
+                    j = 24 * pos
+                    words = self._blk[j : j + 24]
+                else:
+                    words = self._block_words(idx, period_s, now)
+                self._last_burst_ns = now
                 diag = regs[_DIAG_STAT]
                 if self.diag_clear_on_read:
                     regs[_DIAG_STAT] = 0
-                j = 24 * (idx - self._blk_lo)
                 idle = self.idle_word
                 rx = [idle >> 8, idle & 0xFF, diag >> 8, diag & 0xFF]
-                rx += self._blk[j : j + 24 if regs[_MSC_CTRL] & 0x0010 else j + 22]
+                rx += words if regs[_MSC_CTRL] & 0x0010 else words[:22]
                 n = len(data)
                 if len(rx) != n:
                     rx = rx[:n] if len(rx) > n else rx + [0] * (n - len(rx))

@@ -6,7 +6,7 @@ import pytest
 
 from firmware_py.sim.source import unit_source
 from hal.clock import VirtualClock
-from hal.fakes.adis16448 import BLOCK_SAMPLES, FakeAdis16448
+from hal.fakes.adis16448 import BLOCK_READS, FakeAdis16448
 
 BURST = [0x3E, 0x00] + [0] * 26
 
@@ -29,17 +29,28 @@ def _motion(n=3000, seed=5, scale=1.0):
     return g, a
 
 
-@pytest.mark.parametrize("crc_lot", [0x1824, 0x0001])
-def test_block_bursts_equal_scalar_bursts(crc_lot):
+@pytest.mark.parametrize("crc", [True, False])
+def test_block_bursts_equal_scalar_bursts(crc):
     g, a = _motion()
-    clock, block, scalar = _pair(g, a, t0_ns=7_000_000_123, lot_id1=crc_lot)
+    clock, block, scalar = _pair(g, a, t0_ns=7_000_000_123)
+    for dev in (block, scalar):
+        if crc:
+            dev.regs[0x34] |= 0x0010  # MSC_CTRL CRC_EN, as the driver sets it
+        assert dev.crc_enabled is crc
     assert block._batch is not None and scalar._batch is None
     rng = np.random.default_rng(1)
-    # Reads at a jittered 100 Hz over more than two blocks, past the end of the motion.
-    for _ in range(round(2.4 * BLOCK_SAMPLES / 8.192) + 400):
-        clock.advance_ns(int(rng.integers(9_000_000, 11_000_000)))
+    # Steady 100 Hz bursts (the block's expected instants), then jittered ones (instants it
+    # did not expect), then bursts every 0.5 ms (every instant), past the end of the motion.
+    steps = ([10_000_000] * (2 * BLOCK_READS + 10)
+             + rng.integers(9_000_000, 11_000_000, 3 * BLOCK_READS).tolist()
+             + [500_000] * (2 * BLOCK_READS) + [10_000_000] * 300)
+    first = []
+    for step in steps:
+        clock.advance_ns(int(step))
         assert block.xfer2(list(BURST)) == scalar.xfer2(list(BURST))
-    assert block._blk_lo > BLOCK_SAMPLES  # more than one block was filled
+        if block._blk_idx[:1] != first[-1:]:
+            first.append(block._blk_idx[0])
+    assert len(first) >= 4  # several blocks were filled
     # Short and long bursts are cut or padded the same way.
     for length in (4, 26, 40):
         clock.advance_ns(10_000_000)
