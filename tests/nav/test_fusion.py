@@ -248,3 +248,95 @@ def test_common_mode_estimate_is_the_running_mean_until_one_time_constant():
     mean = [sum(x[j] for x in xs) / len(xs) for j in range(3)]
     for got, want in zip(fu.common_mode_gyro_rps, mean, strict=True):
         assert abs(got - want) < 1e-15
+
+
+def _misaligned_paper_layout(deg):
+    # The whole plate turned by `deg` about a skew axis: R_k = D_k Q, dense entries, Σ R_k = 0
+    # still exact (each entry is ±Q_ij twice each), so the all-present fast path applies.
+    axis = np.array((1.0, 2.0, -0.5)) / np.linalg.norm((1.0, 2.0, -0.5))
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    th = math.radians(deg)
+    q = np.eye(3) + math.sin(th) * k + (1 - math.cos(th)) * k @ k
+    return [np.array(rk) @ q for rk in ROT]
+
+
+def _dynamic_run(rot, arm, k, seed):
+    """Per-unit samples (lists of tuples of floats) of random motion with common-mode drift."""
+    rng = np.random.default_rng(seed)
+    rot, arm = np.asarray(rot, float), np.asarray(arm, float)
+    w = rng.uniform(-3.0, 3.0, (k, 3))
+    f = rng.normal(0.0, 4.0, (k, 3)) + (0.0, 0.0, 9.8)
+    wd = np.zeros_like(w)
+    wd[1:] = (w[1:] - w[:-1]) * 100.0
+    cg = np.cumsum(rng.normal(0.0, 2e-5, (k, 3)), axis=0) + (3e-3, -2e-3, 1e-3)
+    ca = np.cumsum(rng.normal(0.0, 2e-3, (k, 3)), axis=0) + (0.2, -0.1, 0.3)
+    gyro, accel = [], []
+    for rk, r in zip(rot, arm, strict=True):
+        lever = np.cross(wd, r) + np.cross(w, np.cross(w, r))
+        g = w @ rk.T + cg + rng.normal(0.0, 1e-3, (k, 3))
+        a = (f + lever) @ rk.T + ca + rng.normal(0.0, 1e-2, (k, 3))
+        gyro.append([tuple(v) for v in g.tolist()])
+        accel.append([tuple(v) for v in a.tolist()])
+    return [[u[i] for u in gyro] for i in range(k)], [[u[i] for u in accel] for i in range(k)]
+
+
+@pytest.mark.parametrize("layout", ["paper", "misaligned"])
+def test_generated_all_present_cycle_gives_the_general_paths_floats(layout):
+    # The generated straight-line cycle must reproduce the general path (the documented
+    # arithmetic: _combine, lev, the estimate updates) to the bit, not just to a tolerance.
+    if layout == "paper":
+        rot, arm = ROT, ARM
+    else:  # dense rotations, lever arms off the plane and off the reference point
+        rot = _misaligned_paper_layout(2.0)
+        arm = [(r[0] + 0.02, r[1] - 0.01, 0.03 * (-1) ** i) for i, r in enumerate(ARM)]
+    k = 2000
+    gyro, accel = _dynamic_run(rot, arm, k, seed=42)
+    # τ = 5 s: the growing-memory gain 1/n hands over to the constant one at n = 501.
+    ref, fast, direct = (fu.Fusion(rot, arm, common_mode_tau_s=5.0) for _ in range(3))
+    ref._fast = False  # the general path, as for a layout with Σ R_k ≠ 0
+    assert fast._fast and fast._fuse_all is not None
+    src = fast._fuse_all.__doc__
+    if layout == "paper":  # every coefficient is 0 or ±1: no multiplication by them is left
+        assert "1.0 *" not in src and "0.0 *" not in src and "* 1.0" not in src
+    for i in range(k):
+        g, a = gyro[i], accel[i]
+        if 1200 <= i < 1210:  # a unit lost (general path for all three, estimates held)
+            g = [None, *g[1:]]
+            a = [None, *a[1:]]
+            for fus in (ref, fast, direct):
+                fus.hold = True
+        want = ref.fuse(g, a)
+        got = fast.fuse(g, a)
+        got_direct = direct.fuse_all_present(g, a) if i % 2 else direct.fuse(g, a)
+        assert got == want, f"cycle {i}: {got} != {want}"
+        assert got_direct == want, f"cycle {i}: {got_direct} != {want}"
+        for fus in (ref, fast, direct):
+            fus.hold = False
+    for fus in (fast, direct):
+        assert fus.common_mode_gyro_rps == ref.common_mode_gyro_rps
+        assert fus.common_mode_accel_mps2 == ref.common_mode_accel_mps2
+        # parity residuals read the last cycle's ω̇ as stored by the path that ran
+        assert fus.parity_residuals(gyro[-1], accel[-1]) == ref.parity_residuals(
+            gyro[-1], accel[-1])
+    # The run is not degenerate: the estimates moved and tracked the drift.
+    assert max(abs(c) for c in ref.common_mode_gyro_rps) > 1e-3
+
+
+def test_fuse_all_present_falls_back_to_fuse_outside_its_precondition():
+    gyro, accel = _dynamic_run(ROT, ARM, 3, seed=1)
+    a, b = fu.Fusion(ROT, ARM), fu.Fusion(ROT, ARM)
+    for i in range(2):
+        assert a.fuse_all_present(gyro[i], accel[i]) == b.fuse(gyro[i], accel[i])
+    # A missing unit despite the precondition: the subset fusion of `fuse`, nothing corrupted.
+    g, f = [None, *gyro[2][1:]], [None, *accel[2][1:]]
+    a.hold = b.hold = True
+    assert a.fuse_all_present(g, f) == b.fuse(g, f)
+    a.hold = b.hold = False
+    assert a.fuse_all_present(g, f) == b.fuse(g, f)
+    assert a.common_mode_gyro_rps == b.common_mode_gyro_rps
+    with pytest.raises(FusionError, match="expected 4 samples"):
+        a.fuse_all_present(gyro[2][:3], accel[2][:3])
+    # A layout without the fast path (Σ R_k ≠ 0) is fused by the general path.
+    single = fu.Fusion([np.eye(3)], [(0, 0, 0)])
+    assert single.fuse_all_present([(1.0, 2.0, 3.0)], [(0.0, 0.0, 9.8)]) == (
+        (1.0, 2.0, 3.0), (0.0, 0.0, 9.8))
