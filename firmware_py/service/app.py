@@ -555,7 +555,9 @@ class Service:
                     lost_since_ns = None
                     fusion.hold = degraded
                     try:
-                        g_b, a_b = fusion.fuse(gyro, accel)
+                        # All present: no None placeholders for `fuse` to scan for.
+                        g_b, a_b = (fusion.fuse(gyro, accel) if degraded
+                                    else fusion.fuse_all_present(gyro, accel))
                     except NavError as exc:
                         raise LoopError(f"fusion failed: {exc}") from exc
                     if has_bias:
