@@ -1,10 +1,11 @@
 """Per-call cost of each stage of the 100 Hz cycle after the read, in isolation.
 
 Stages: the integrity monitor (``ArrayMonitor.update``, every unit healthy, baseline learned,
-health as the HAL reports it), fusion (``Fusion.fuse_all_present``, as the loop calls it), the strapdown step, encoding a pose
-frame (``encode(Pose(...))`` and the loop's ``encode_pose``), and the loop's own bookkeeping
-(``LoopStats.record`` and the loop's ``record_marks``). Inputs are the simulator's four-unit outputs of a moving
-scenario (``undulation``, ``adis16448`` preset), as ``ImuSample``s; no HAL, no clock.
+health as the HAL reports it), fusion (``Fusion.fuse_all_present``, as the loop calls it), the
+strapdown step, encoding a pose frame (``encode(Pose(...))`` and the loop's ``encode_pose``),
+and the loop's own bookkeeping (``LoopStats.record`` and the loop's ``record_marks``). Inputs
+are the simulator's four-unit outputs of a moving scenario (``undulation``, ``adis16448``
+preset), as ``ImuSample``s; no HAL, no clock.
 
 Prints medians (and best) of several repeats, the machine and its load average.
 
