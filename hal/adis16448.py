@@ -235,8 +235,10 @@ class Adis16448:
         self._burst_tx: tuple[int, ...] = (0x3E, 0x00) + (0,) * (2 * _BURST_WORDS)
         self._all_ff = b"\xff" * (2 * _BURST_WORDS)
         self._all_00 = bytes(2 * _BURST_WORDS)
-        # Bursts are decoded as received: the first word answers the previous frame.
+        # Bursts are decoded as received: the first word answers the previous frame. DIAG_STAT,
+        # the 11 outputs as signed words (BARO and TEMP are fixed up in _decode), and the CRC.
         self._unpack = struct.Struct(">2xH11h").unpack_from
+        self._unpack_crc = struct.Struct(">2xH11hH").unpack_from
         self._unpack_u = struct.Struct(">2x13H").unpack_from
         self._t16 = _crc_table16()  # built now, not inside the first timed read
         self._stuck = StuckDetector(stuck_reads, "bursts")
@@ -421,14 +423,18 @@ class Adis16448:
             if len(raw) < 28:
                 return self._read_retry(raw, t_ns)
             t = self._t16
-            (_, w1, w2, w3, w4, w5, w6, w7, w8, w9, w10, w11, crc) = self._unpack_u(raw)
-            # burst_crc_words over XGYRO..TEMP, unrolled
+            words = self._unpack_crc(raw)
+            (_, w1, w2, w3, w4, w5, w6, w7, w8, w9, w10, w11, crc) = words
+            # burst_crc_words over XGYRO..TEMP, unrolled. The words are signed here: for a
+            # negative word r ^ w is the unsigned index minus 65536, and a negative index reads
+            # the 65536-entry table from its end, i.e. the same entry.
             r = t[t[t[t[t[t[t[t[t[t[t[0xFFFF ^ w1] ^ w2] ^ w3] ^ w4] ^ w5] ^ w6] ^ w7] ^ w8]
                           ^ w9] ^ w10] ^ w11]
             r = ~r & 0xFFFF
             if ((r & 0xFF) << 8) | (r >> 8) != crc:
                 return self._read_retry(raw, t_ns)
-        return self._decode(raw, t_ns, 0)
+            return self._decode(raw, words[:12], t_ns, 0)
+        return self._decode(raw, self._unpack(raw), t_ns, 0)
 
     def _read_retry(self, raw: bytes, t_ns: int) -> ImuSample:
         """The first burst failed its CRC: one more burst, which must pass."""
@@ -436,7 +442,7 @@ class Adis16448:
         raw = self._burst()
         if not self._crc_ok(raw):
             raise CrcError("burst CRC mismatch twice in a row")
-        return self._decode(raw, t_ns, SampleFlag.CRC_RETRIED)
+        return self._decode(raw, self._unpack(raw), t_ns, SampleFlag.CRC_RETRIED)
 
     def _crc_ok(self, raw: bytes) -> bool:
         if len(raw) < 28:
@@ -444,7 +450,8 @@ class Adis16448:
         words = self._unpack_u(raw)
         return burst_crc_words(words[1:12]) == words[12]
 
-    def _decode(self, raw: bytes, t_ns: int, flags: int) -> ImuSample:
+    def _decode(self, raw: bytes, words: tuple[int, ...], t_ns: int, flags: int) -> ImuSample:
+        """``words``: DIAG_STAT and the 11 outputs (signed) of the burst ``raw``."""
         body = raw[2:]
         if body == self._all_ff or body == self._all_00:
             raise DeviceNotFoundError(
@@ -452,7 +459,7 @@ class Adis16448:
             )
         if self.stuck_reads is not None:
             self._stuck.check(raw)
-        diag, gx, gy, gz, ax, ay, az, mx, my, mz, baro, temp = self._unpack(raw)
+        diag, gx, gy, gz, ax, ay, az, mx, my, mz, baro, temp = words
         baro &= 0xFFFF  # unsigned: 1013 mbar = 50650 LSB [PX4A]
         temp &= 0x0FFF
         if temp & 0x0800:  # 12-bit two's complement

@@ -152,6 +152,25 @@ def test_crc_retry_once_then_error(clock):
         drv.read()
 
 
+@pytest.mark.parametrize("corrupt", [False, True])
+def test_crc_on_negative_words(clock, corrupt):
+    """Every output word negative (the sign bit set in all eleven): the CRC over them passes
+    unchanged and fails with one bit flipped, as for positive words."""
+    drv, spy, _ = make(clock)
+    drv.start()
+    words = [0, -25, -1, -32768, -1200, -7, -1, -100, -200, -300, -2, -1]
+    orig = spy.xfer2
+    spy.xfer2 = lambda data: burst(words, corrupt=corrupt) if len(data) > 2 else orig(data)
+    if corrupt:
+        with pytest.raises(CrcError):
+            drv.read()
+        return
+    s = drv.read()
+    assert not s.flags & SampleFlag.CRC_RETRIED
+    assert s.gyro_rps[0] == pytest.approx(math.radians(-1.0))
+    assert s.accel_mps2[0] == pytest.approx(-G0)
+
+
 def test_crc_fault_in_fake_raises(clock):
     drv, _, fake = make(clock)
     drv.start()
