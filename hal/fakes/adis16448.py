@@ -210,7 +210,10 @@ class FakeAdis16448(FaultHost):
         self._blk_pos = 0
         self._blk_period_s = 0.0
         self._blk_slow: tuple[object, ...] | None = None
-        self._last_burst_ns: int | None = None
+        # Bursts served since the last fill and the first one's time: their mean interval
+        # predicts the next block's instants (on real time one interval carries the jitter).
+        self._bursts = 0
+        self._first_burst_ns = 0
         self.mode = 0  # spidev opens in mode 0
         self.max_speed_hz = 500_000
         self.frames = 0  # transfers seen (for tests and the bench)
@@ -344,8 +347,9 @@ class FakeAdis16448(FaultHost):
         without faults, element by element the same operations (instants, interpolation,
         round half to even, saturation), then the burst CRC per sample."""
         assert self._batch is not None
-        last = self._last_burst_ns
-        step_ns = now - last if last is not None else 0
+        step_ns = (now - self._first_burst_ns) // self._bursts if self._bursts else 0
+        self._bursts = 0
+        self._first_burst_ns = now
         if step_ns >= 2e9 * period_s:
             # Where bursts every step_ns from now will land (the loop's next reads).
             t = now + step_ns * np.arange(BLOCK_READS, dtype=np.int64)
@@ -461,7 +465,9 @@ class FakeAdis16448(FaultHost):
                     words = self._blk[j : j + 24]
                 else:
                     words = self._block_words(idx, period_s, now)
-                self._last_burst_ns = now
+                if not self._bursts:
+                    self._first_burst_ns = now
+                self._bursts += 1
                 diag = regs[_DIAG_STAT]
                 if self.diag_clear_on_read:
                     regs[_DIAG_STAT] = 0
