@@ -36,6 +36,9 @@ _DEG = math.pi / 180.0
 _ZERO3 = (0.0, 0.0, 0.0)
 _DIAG = int(SampleFlag.DIAG_ERROR)
 _SAT = int(SampleFlag.SATURATED)
+# "No previous reading" for the stuck check: equal to no reading (its NaN is this module's own
+# object, so not even the identity shortcut of tuple comparison can match it).
+_NO_READING = (float("nan"),) * 3
 
 
 @dataclass(frozen=True)
@@ -83,7 +86,9 @@ class MonitorResult:
     """``usable[k]``: fusion may use unit k's sample this cycle (not excluded, and the sample
     passed its own checks). ``events``: ``(kind, unit_index, text)``
     with ``unit_index`` 0-based and the text naming the unit 1-based. Kinds: ``unit-fault``,
-    ``unit-recovered``, ``parity-alarm`` (a persistent alarm that cannot be isolated, unit -1)."""
+    ``unit-recovered``, ``parity-alarm`` (a persistent alarm that cannot be isolated, unit -1).
+    A cycle with every unit usable and no event returns one object shared between such cycles:
+    callers read a result, they do not modify its ``events``."""
 
     usable: tuple[bool, ...]
     events: list[tuple[str, int, str]] = field(default_factory=list)
@@ -149,6 +154,7 @@ class _Channel:
         self.name = name
         self.var = sigma * sigma
         self.scale_tol = scale_tol
+        self.tol2 = scale_tol * scale_tol  # as `tol * tol * dx` forms it
         self.baseline = [0.0] * (3 * n_units)  # learned mean of the held residual, full set
         self.version = 0
         self.n_learned = 0
@@ -160,6 +166,7 @@ class _Channel:
         self.votes = [0.0] * n_units
         self.last_t = 0.0
         self.alarm_reported = False
+        self.quiet = True  # known: votes all 0.0 and alarm_reported False
         # subset -> [cycles learned, mean held residual] while the full set is not learned
         self.sub_learned: dict[tuple[int, ...], list] = {}
         self.sub_cache: dict[tuple[int, ...], tuple[int, tuple[float, ...]]] = {}
@@ -264,10 +271,20 @@ class ArrayMonitor:
         self._zeros = [0] * n
         self._learned = False  # both channels past the initial learning (never undone)
         self._ok_health: object = None  # the last enum member health_ok found OK
+        self._no_health = (None,) * n
+        self._ones = [1] * n
+        # The cycle's result when every unit is usable and nothing happened: one shared object.
+        self._ok_result = _result(self._all_usable, [])
+        # _own_check's limits as it forms them (the configuration is fixed once built).
+        self._own_limits = (self.stuck_cycles, self.max_gyro_rps * self.max_gyro_rps,
+                            self.accel_lo * self.accel_lo, self.accel_hi * self.accel_hi)
         self.own_run = [0] * n
         self.own_reason = [""] * n
         self.stuck_run = [0] * n
-        self.prev: list[tuple[float, ...] | None] = [None] * n
+        # Each unit's previous gyro and accel reading, for the stuck check (_NO_READING: none).
+        self.prev_g: list[tuple[float, ...]] = [_NO_READING] * n
+        self.prev_a: list[tuple[float, ...]] = [_NO_READING] * n
+        self._own_reset = False  # known: stuck_run all 1 and own_run all 0 (the fast path's)
         self.clean_since: list[float | None] = [None] * n
         self.cand_run = [[0, 0] for _ in range(n)]
         # Probation also sums the candidate's normalised statistic: a small persistent fault
@@ -358,14 +375,136 @@ class ArrayMonitor:
     def update(self, t_s: float, samples: Sequence[ImuSample | None],
                health: Sequence[object] | None = None) -> MonitorResult:
         """One cycle. ``samples[k]`` in unit k's axes (``None``: none this cycle); ``health[k]``
-        the HAL's health. Returns the usable mask after this cycle's decisions and the events."""
+        the HAL's health. Returns the usable mask after this cycle's decisions and the events.
+
+        The result may be shared between cycles (one without events while every unit is
+        usable): read it, do not modify its ``events``."""
         n = self.n_units
         if len(samples) != n:
             raise ValueError(f"{len(samples)} samples for {n} units")
-        if self._fast_ok():
-            res = self._update_all_in(t_s, samples, health)
-            if res is not None:
-                return res
+        if True in self.excluded or not (self._learned or self._learn_done()):
+            return self._update_general(t_s, samples, health)
+        # Every unit in and both baselines learned: the common cycle, _update_general inlined
+        # for it (the same arithmetic in the same order: the same floats, decisions and state).
+        # Any unit whose own check might fail sends the whole cycle, nothing changed yet, to
+        # the general path.
+        if health is None:
+            hs: Sequence[object] = self._no_health
+        elif len(health) < n:
+            return self._update_general(t_s, samples, health)  # which raises the IndexError
+        else:
+            hs = health
+        stuck_cycles, max_g2, lo2, hi2 = self._own_limits
+        ok_health = self._ok_health
+        gv = []
+        av = []
+        repeats = None  # (unit, run) of the samples bit-identical to the unit's previous one
+        for s, h, pg in zip(samples, hs, self.prev_g):
+            if s is None or s.flags:
+                return self._update_general(t_s, samples, health)
+            if h is not ok_health and h is not None:
+                if not _health_ok_memo(h):
+                    return self._update_general(t_s, samples, health)
+                if isinstance(h, enum.Enum):
+                    ok_health = self._ok_health = h
+            g = s.gyro_rps
+            a = s.accel_mps2
+            # Bit-identical to the previous reading? The x rate first (a float compare): for a
+            # finite value, unequal x means unequal tuples; a NaN fails the norm check below.
+            if g[0] == pg[0] and g == pg:
+                k = len(gv)
+                if a == self.prev_a[k]:
+                    run = self.stuck_run[k] + 1
+                    if run >= stuck_cycles:
+                        return self._update_general(t_s, samples, health)
+                    if repeats is None:
+                        repeats = []
+                    repeats.append((k, run))
+            gx, gy, gz = g
+            if not gx * gx + gy * gy + gz * gz <= max_g2:
+                return self._update_general(t_s, samples, health)
+            ax, ay, az = a
+            if not lo2 <= ax * ax + ay * ay + az * az <= hi2:
+                return self._update_general(t_s, samples, health)
+            gv.append(g)
+            av.append(a)
+        # Every unit passed: the own-check state _own_check would leave.
+        self.prev_g = gv
+        self.prev_a = av
+        if not self._own_reset:
+            self.stuck_run[:] = self._ones
+            self.own_run[:] = self._zeros
+            self._own_reset = True
+        if repeats is not None:
+            stuck_run = self.stuck_run
+            for k, run in repeats:
+                stuck_run[k] = run
+            self._own_reset = False
+
+        # Both channels' parity test on the full set (_parity_cycle with all units in, learned).
+        al = self.alpha
+        step = self._full_step
+        thr = self._full_thr
+        free = self._full_free
+        mask = self.window_mask
+        four = n == 4
+        events: list[tuple[str, int, str]] | None = None
+        vecs = gv
+        for ch in self.channels:  # gyro with gv, then accel with av
+            if four:  # the array's four units: a plain call (a starred one builds its arguments)
+                v0, v1, v2, v3 = vecs
+                d, ss, sf, tracked = step(v0, v1, v2, v3, ch.baseline, al)
+            else:
+                d, ss, sf, tracked = step(*vecs, ch.baseline, al)
+            zr0, zr1, zr2 = vecs[ch.ref_unit]
+            r0, r1, r2 = ch.ref
+            e0 = zr0 - r0  # _test's and the ref update's differences, formed once
+            e1 = zr1 - r1
+            e2 = zr2 - r2
+            var = ch.var
+            if ch.scale_tol > 0.0:
+                var += ch.tol2 * (e0 ** 2 + e1 ** 2 + e2 ** 2)
+            stat = (sf if free else ss) / var
+            ch.last_stat = stat
+            ch.last_thr = thr
+            if stat <= thr:
+                run = (ch.run << 1) & mask
+                ch.run = run
+                if not run:
+                    if not ch.quiet:
+                        ch.votes = [0.0] * n
+                        ch.alarm_reported = False
+                        ch.quiet = True
+                    ch.baseline = tracked
+                    ch.version += 1
+                    ch.ref = [r0 + al * e0, r1 + al * e1, r2 + al * e2]
+            else:
+                if events is None:
+                    events = []
+                self._exceeded(ch, self._full, stat, thr, d, t_s, events)
+                if True in self.excluded:
+                    if vecs is gv:
+                        # The gyro test has just excluded a unit: the accel channel goes the
+                        # general way (as in _update_general, with any_out False).
+                        excluded = self.excluded
+                        active = tuple(k for k in range(n) if not excluded[k])
+                        az3 = [x for v in av for x in v]
+                        self._parity_cycle(self.channels[1], az3, active, len(active) == n, t_s,
+                                           events)
+                    return _result(self.usable, events)
+            vecs = av
+        if events:
+            return _result(self._all_usable, events)
+        res = self._ok_result
+        if res.events:  # a caller added to the shared list: a fresh one
+            res = self._ok_result = _result(self._all_usable, [])
+        return res
+
+    def _update_general(self, t_s: float, samples: Sequence[ImuSample | None],
+                        health: Sequence[object] | None) -> MonitorResult:
+        """:meth:`update` for any cycle; the reference its inlined common cycle agrees with."""
+        n = self.n_units
+        self._own_reset = False
         events: list[tuple[str, int, str]] = []
         gz: list[float] = []
         az: list[float] = []
@@ -406,135 +545,14 @@ class ArrayMonitor:
         usable = tuple(v and not e for v, e in zip(valid, excluded, strict=True))
         return _result(usable, events)
 
-    def _fast_ok(self) -> bool:
-        """Every unit in and both baselines learned: the cycle :meth:`_update_all_in` serves."""
-        if True in self.excluded:
-            return False
-        if self._learned:
-            return True
+    def _learn_done(self) -> bool:
+        """Both baselines learned, so update's inlined common cycle may serve (never undone)."""
         learn = self.learn_cycles
         for ch in self.channels:
             if ch.n_learned < learn or ch.ref_unit < 0:
                 return False
         self._learned = True
         return True
-
-    def _update_all_in(self, t_s: float, samples: Sequence[ImuSample | None],
-                       health: Sequence[object] | None) -> MonitorResult | None:
-        """:meth:`update` for the common cycle (every unit in, learned, every sample clean),
-        inlined; the same arithmetic in the same order, so the same result to the bit.
-
-        Returns None, having changed nothing, when a unit's own check would fail this cycle:
-        the general path then takes the cycle from the start."""
-        n = self.n_units
-        prev = self.prev
-        stuck_run = self.stuck_run
-        stuck_cycles = self.stuck_cycles
-        max_g = self.max_gyro_rps
-        max_g2 = max_g * max_g
-        lo = self.accel_lo
-        hi = self.accel_hi
-        lo2 = lo * lo
-        hi2 = hi * hi
-        ok_health = self._ok_health
-        # The stuck-output bookkeeping is updated as the units are checked; a failing check
-        # puts it back before handing the cycle to the general path.
-        prev_before = prev[:]
-        run_before = stuck_run[:]
-        gv = []
-        av = []
-        for k in range(n):
-            s = samples[k]
-            if s is None or s.flags:
-                break
-            if health is not None:
-                h = health[k]
-                if h is not None and h is not ok_health:
-                    if not _health_ok_memo(h):
-                        break
-                    if isinstance(h, enum.Enum):
-                        ok_health = self._ok_health = h
-            g = s.gyro_rps
-            a = s.accel_mps2
-            key = g + a
-            if key == prev[k]:
-                run = stuck_run[k] + 1
-                if run >= stuck_cycles:
-                    break
-            else:
-                run = 1
-            stuck_run[k] = run
-            prev[k] = key
-            gx, gy, gzz = g
-            ax, ay, azz = a
-            g2 = gx * gx + gy * gy + gzz * gzz
-            if not g2 <= max_g2:
-                break
-            a2 = ax * ax + ay * ay + azz * azz
-            if not lo2 <= a2 <= hi2:
-                break
-            gv.append(g)
-            av.append(a)
-        else:
-            self.own_run[:] = self._zeros
-            return self._parity_all_units(t_s, gv, av)
-        prev[:] = prev_before
-        stuck_run[:] = run_before
-        return None
-
-    def _parity_all_units(self, t_s: float, gv: list[tuple[float, ...]],
-                          av: list[tuple[float, ...]]) -> MonitorResult:
-        """Both channels' parity test on the full set (the rest of :meth:`_update_all_in`).
-        Every sample passed its own checks, so ``usable`` is just "not excluded"."""
-        n = self.n_units
-        events: list[tuple[str, int, str]] = []
-        active = self._full
-        gyro, accel = self.channels
-        self._parity_all_in(gyro, gv, active, t_s, events)
-        if True in self.excluded:
-            # The gyro test has just excluded a unit: the accel channel goes the general way
-            # (as in update, with any_out computed before this cycle's decisions: False).
-            excluded = self.excluded
-            active = tuple(k for k in range(n) if not excluded[k])
-            az = [x for v in av for x in v]
-            self._parity_cycle(accel, az, active, len(active) == n, t_s, events)
-            return _result(self.usable, events)
-        self._parity_all_in(accel, av, active, t_s, events)
-        if True in self.excluded:
-            return _result(self.usable, events)
-        return _result(self._all_usable, events)
-
-    def _parity_all_in(self, ch: _Channel, vecs: list[tuple[float, ...]], active: tuple[int, ...],
-                       t_s: float, events: list[tuple[str, int, str]]) -> None:
-        """:meth:`_parity_cycle` for the full set with its baseline learned, inlined; ``vecs``
-        the units' 3-vectors (the stacked ``z``, unstacked)."""
-        k_ref = ch.ref_unit
-        al = self.alpha
-        d, ss, sf, tracked = self._full_step(*vecs, tuple(ch.baseline), al)
-        var = ch.var
-        tol = ch.scale_tol
-        zr0, zr1, zr2 = vecs[k_ref]
-        if tol > 0.0:
-            ref = ch.ref
-            dx = (zr0 - ref[0]) ** 2 + (zr1 - ref[1]) ** 2 + (zr2 - ref[2]) ** 2
-            var += tol * tol * dx
-        stat = (sf if self._full_free else ss) / var
-        thr = self._full_thr
-        ch.last_stat = stat
-        ch.last_thr = thr
-        if stat <= thr:
-            run = (ch.run << 1) & self.window_mask
-            ch.run = run
-            if run:
-                return
-            ch.votes = [0.0] * self.n_units
-            ch.alarm_reported = False
-            ch.baseline = tracked
-            ch.version += 1
-            r0, r1, r2 = ch.ref
-            ch.ref = [r0 + al * (zr0 - r0), r1 + al * (zr1 - r1), r2 + al * (zr2 - r2)]
-            return
-        self._exceeded(ch, active, stat, thr, d, t_s, events)
 
     def _probation(self, t_s: float, valid: list[bool], events: list[tuple[str, int, str]]
                    ) -> None:
@@ -564,7 +582,7 @@ class ArrayMonitor:
 
     def _own_check(self, k: int, s: ImuSample | None, h: object) -> str:
         if s is None:
-            self.prev[k] = None
+            self.prev_g[k] = self.prev_a[k] = _NO_READING
             self.stuck_run[k] = 0
             return "no sample" if health_ok(h) else f"no sample (health {_name(h)})"
         if not health_ok(h):
@@ -577,12 +595,14 @@ class ArrayMonitor:
                 return f"diagnostic error{ds}"
             if fl & _SAT:
                 return "saturated"
-        key = s.gyro_rps + s.accel_mps2
-        if key == self.prev[k]:
+        g = s.gyro_rps
+        a = s.accel_mps2
+        if g == self.prev_g[k] and a == self.prev_a[k]:  # all six axes bit-identical
             self.stuck_run[k] += 1
         else:
             self.stuck_run[k] = 1
-        self.prev[k] = key
+        self.prev_g[k] = g
+        self.prev_a[k] = a
         if self.stuck_run[k] >= self.stuck_cycles:
             return f"stuck output ({self.stuck_run[k]} identical samples)"
         gx, gy, gz = s.gyro_rps
@@ -638,6 +658,7 @@ class ArrayMonitor:
                 return
             ch.votes = [0.0] * self.n_units
             ch.alarm_reported = False
+            ch.quiet = True
             if all_in:
                 # Slow tracking of the healthy baseline; frozen whenever a unit is out.
                 al = self.alpha
@@ -652,6 +673,7 @@ class ArrayMonitor:
     def _exceeded(self, ch: _Channel, active: tuple[int, ...], stat: float, thr: float,
                   d: tuple[float, ...], t_s: float, events: list[tuple[str, int, str]]) -> None:
         """The parity test exceeded its threshold: votes, persistence, exclusion or alarm."""
+        ch.quiet = False
         ch.run = ((ch.run << 1) | 1) & self.window_mask
         sp = self.subsets[active]
         if sp.isolable:

@@ -205,7 +205,7 @@ def test_monitor_fast_and_general_paths_agree_to_the_bit(make_run, make_monitor)
     run.gyro[start:, 1, 0] += 0.5 * math.pi / 180.0  # a fault, so the exceedance path runs too
     fast = make_monitor()
     slow = make_monitor()
-    slow._fast_ok = lambda: False
+    slow._learn_done = lambda: False  # never takes the all-units-in cycle
     for i in range(run.n):
         s = run.samples(i)
         ra = fast.update(float(run.t[i]), s, [None] * 4)
@@ -215,6 +215,7 @@ def test_monitor_fast_and_general_paths_agree_to_the_bit(make_run, make_monitor)
             assert (ca.baseline, ca.last_stat, ca.run, ca.votes, ca.ref) == (
                 cb.baseline, cb.last_stat, cb.run, cb.votes, cb.ref), i
     assert fast.excluded == [False, True, False, False]
+    assert fast._learned and not slow._learned
 
 
 def test_glr_picks_the_faulty_unit_in_the_held_space():
