@@ -275,6 +275,9 @@ class ArrayMonitor:
         self._ones = [1] * n
         # The cycle's result when every unit is usable and nothing happened: one shared object.
         self._ok_result = _result(self._all_usable, [])
+        # The common cycle's constants, one attribute load (the configuration is fixed once built).
+        self._cycle_consts = (self.alpha, self._full_step, self._full_thr, self._full_free,
+                              self.window_mask, n == 4)
         # _own_check's limits as it forms them (the configuration is fixed once built).
         self._own_limits = (self.stuck_cycles, self.max_gyro_rps * self.max_gyro_rps,
                             self.accel_lo * self.accel_lo, self.accel_hi * self.accel_hi)
@@ -442,12 +445,7 @@ class ArrayMonitor:
             self._own_reset = False
 
         # Both channels' parity test on the full set (_parity_cycle with all units in, learned).
-        al = self.alpha
-        step = self._full_step
-        thr = self._full_thr
-        free = self._full_free
-        mask = self.window_mask
-        four = n == 4
+        al, step, thr, free, mask, four = self._cycle_consts
         events: list[tuple[str, int, str]] | None = None
         vecs = gv
         for ch in self.channels:  # gyro with gv, then accel with av
