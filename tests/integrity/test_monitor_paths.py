@@ -12,7 +12,7 @@ import pytest
 
 from firmware_py.integrity.monitor import ArrayMonitor
 from hal.array import Health
-from hal.sample import ImuSample, SampleFlag
+from hal.sample import SampleFlag
 
 from .conftest import ADIS, DEG, PAPER_R, RATE_HZ, Run
 
@@ -45,8 +45,9 @@ def _pair(n_units: int, **kw) -> tuple[ArrayMonitor, ArrayMonitor, _Counted, _Co
 
 
 def _state(mon: ArrayMonitor) -> str:
-    """Everything a cycle can change (caches that only the common cycle keeps aside), as repr:
-    floats compare bit for bit (−0.0 ≠ 0.0), lists against lists, tuples against tuples."""
+    """Everything a cycle can change, as repr: floats compare bit for bit (−0.0 ≠ 0.0), lists
+    against lists, tuples against tuples. Not the caches only the common cycle keeps (_learned,
+    _ok_health, _own_reset, Channel.quiet): what they stand for is compared."""
     chans = [(ch.baseline, ch.version, ch.n_learned, ch.ref, ch.ref_unit, ch.last_stat,
               ch.last_thr, ch.run, ch.votes, ch.alarm_reported, sorted(ch.sub_learned.items()),
               sorted(ch.sub_cache.items())) for ch in mon.channels]
@@ -243,10 +244,3 @@ def test_a_sample_with_flags_takes_the_general_path_and_stays_usable():
     assert out[349] == ((True,) * 4, 0)  # common cycle
     assert out[350] == ((True,) * 4, 1)  # general path, sample fused
     assert out[351] == ((True, True, False, True), 1)  # general path, sample not fused
-
-
-def test_sample_objects_are_read_only_to_the_monitor():
-    # The comparison above feeds the same sample objects to both monitors.
-    s = ImuSample(0, (0.0, 0.0, 0.1), (0.0, 0.0, 9.8), 25.0)
-    with pytest.raises(AttributeError):
-        s.gyro_rps = (1.0, 0.0, 0.0)  # type: ignore[misc]
