@@ -21,8 +21,9 @@ Written from the datasheet facts, not from the driver. Behaviour where HARDWARE.
   only when a read asks for it (cost per read independent of the rate).
 - With no faults and a motion source that has ``batch`` (``firmware_py.sim.source``), the
   outputs are computed ``BLOCK_READS`` at a time (numpy, the same floats and the same rounding
-  as one at a time) for the output instants the next bursts will read if they keep the last
-  interval between bursts (every instant when bursts come faster than two output periods); a
+  as one at a time) for the output instants the next bursts will read if they keep the mean
+  interval of the bursts since the last block (every instant when bursts come faster than two
+  output periods); a
   burst that reads another instant gets it computed alone, as without ``batch``.
 - The Bartlett filter (SENS_AVG [2:0]) and any averaging in the decimation are not emulated:
   outputs are unfiltered samples of the motion at the update instants, quantised to the LSB and
