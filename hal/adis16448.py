@@ -458,7 +458,7 @@ class Adis16448:
                 f"burst read all 0x{body[0]:02X}: nothing drives MISO (power, wiring, CS)"
             )
         if self.stuck_reads is not None:
-            self._stuck.check(raw)
+            self._stuck.check(body)  # the words, not the answer to the previous frame
         diag, gx, gy, gz, ax, ay, az, mx, my, mz, baro, temp = words
         baro &= 0xFFFF  # unsigned: 1013 mbar = 50650 LSB [PX4A]
         temp &= 0x0FFF

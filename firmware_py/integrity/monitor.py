@@ -190,6 +190,10 @@ class ArrayMonitor:
     ``stuck_cycles``: bit-identical consecutive samples (all six axes) taken as stuck.
     ``max_gyro_rps``, ``accel_range_mps2``: plausible magnitudes.
 
+    The configuration is fixed once built: the healthy cycle's fast path works from values
+    derived at construction, so assigning these attributes later would split it from the
+    general path. Build a new monitor instead.
+
     Raises ``ValueError`` for inconsistent arguments.
     """
 

@@ -546,7 +546,11 @@ class Fusion:
         """``fuse`` for a cycle the caller knows has every unit's samples: no ``None``, one per
         unit. Same results as ``fuse``; it only skips ``fuse``'s scans for ``None``. Falls back
         to ``fuse`` when the fast path does not apply (layout with ``Σ R_k ≠ 0``, ``hold`` set)
-        or the precondition does not hold (``fuse`` then fuses the units present or raises)."""
+        or the precondition does not hold (``fuse`` then fuses the units present or raises).
+
+        "Same" holds for finite samples: the generated cycle drops its exact ``0·x`` terms, so
+        a NaN or inf in one axis does not reach the other axes as it does on ``fuse``'s general
+        path (the service's integrity monitor never passes a non-finite sample)."""
         if self._fast and not self.hold:
             try:
                 return self._fuse_all(self, gyro, accel)  # type: ignore[misc]  # set when _fast

@@ -74,9 +74,10 @@ def unit_source(
         # Channel-major (6, K): each channel's arithmetic runs over contiguous memory.
         p = rows.take(k, axis=0).T.copy()
         q = rows.take(np.minimum(k + 1, last), axis=0).T.copy()
-        q -= p
-        q *= f
-        q += p  # p + f·(q − p), as a call computes it
+        with np.errstate(invalid="ignore", over="ignore"):  # as floats do, silently
+            q -= p
+            q *= f
+            q += p  # p + f·(q − p), as a call computes it
         if not inside.all():
             q[:, x <= 0.0] = rows[0][:, None]
             q[:, x >= last] = rows[last][:, None]

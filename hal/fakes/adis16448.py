@@ -117,6 +117,18 @@ def _table16() -> list[int]:
     return _TABLE16
 
 
+_UNPACK11 = struct.Struct(">11H").unpack_from  # a latched burst's 11 words
+
+
+def _pack_with_crc(w: tuple[int, ...]) -> bytes:
+    """The 11 output words and their burst CRC, as a burst carries them (24 bytes)."""
+    t = _table16()
+    r = t[t[t[t[t[t[t[t[t[t[t[0xFFFF ^ w[0]] ^ w[1]] ^ w[2]] ^ w[3]] ^ w[4]] ^ w[5]] ^ w[6]]
+                      ^ w[7]] ^ w[8]] ^ w[9]] ^ w[10]]
+    r = ~r & 0xFFFF
+    return struct.pack(">12H", *w, ((r & 0xFF) << 8) | (r >> 8))
+
+
 _TABLE16_ARRAY: list[np.ndarray] = []
 
 
@@ -242,8 +254,13 @@ class FakeAdis16448(FaultHost):
             self.regs[_MSC_CTRL] &= ~0x0010
         self._pending: int | None = None
         self._self_test_until = -1
+        # The latched output: instant _sample_idx, its 11 words (_words), or, when a burst
+        # served it from the block, None and its 24 bytes (_latched) instead. Both paths read
+        # and set this one latch, so an instant read twice answers the same both ways.
         self._sample_idx = -1
-        self._words: tuple[int, ...] = (0,) * 11
+        self._sample_period_s = 0.0  # an index means an instant only with its period
+        self._words: tuple[int, ...] | None = (0,) * 11
+        self._latched = b""
         self._frozen: tuple[int, ...] | None = None
 
     @property
@@ -275,9 +292,12 @@ class FakeAdis16448(FaultHost):
         d = (self.regs[_SMPL_PRD] >> 8) & 0x1F
         period_s = (1 << d) / _INTERNAL_HZ / (1.0 + self.clock_error_ppm * 1e-6)
         idx = math.floor(now * 1e-9 / period_s + 1e-9)
-        if idx != self._sample_idx:
+        if idx != self._sample_idx or period_s != self._sample_period_s:
             self._sample_idx = idx
+            self._sample_period_s = period_s
             self._words = self._compute(round(idx * period_s * 1e9))
+        elif self._words is None:
+            self._words = _UNPACK11(self._latched)
         return self._words
 
     def _slow_words(self) -> tuple[int, int, int, int, int]:
@@ -324,6 +344,14 @@ class FakeAdis16448(FaultHost):
         mx, my, mz, baro, temp = self._slow
         return (gx, gy, gz, ax, ay, az, mx, my, mz, baro, temp)
 
+    def _latched_bytes(self) -> bytes:
+        """The latched instant's 11 words and CRC as a burst carries them."""
+        if self._words is None:
+            return self._latched
+        self._latched = _pack_with_crc(self._words)
+        self._words = None
+        return self._latched
+
     def _block_words(self, idx: int, period_s: float, now: int) -> bytes:
         """The 24 bytes of output ``idx`` when it is not where the block expected the burst."""
         slow = (self.mag_gauss, self.pressure_mbar, self.temp_c)
@@ -333,15 +361,13 @@ class FakeAdis16448(FaultHost):
                 self._blk_pos = pos + 1
                 return self._blk[24 * pos : 24 * pos + 24]
             if pos < len(self._blk_idx):  # between two expected instants: this one alone
-                w = self._compute(round(idx * period_s * 1e9))
-                t = _TABLE16
-                r = t[t[t[t[t[t[t[t[t[t[t[0xFFFF ^ w[0]] ^ w[1]] ^ w[2]] ^ w[3]] ^ w[4]]
-                                    ^ w[5]] ^ w[6]] ^ w[7]] ^ w[8]] ^ w[9]] ^ w[10]]
-                r = ~r & 0xFFFF
-                return struct.pack(">12H", *w, ((r & 0xFF) << 8) | (r >> 8))
+                return _pack_with_crc(self._compute(round(idx * period_s * 1e9)))
         self._fill_block(idx, period_s, now)
-        self._blk_pos = 1
-        return self._blk[:24]
+        if self._blk_idx[:1] == [idx]:
+            self._blk_pos = 1
+            return self._blk[:24]
+        # Left out of the block (not finite): alone, which raises as one at a time does.
+        return _pack_with_crc(self._compute(round(idx * period_s * 1e9)))
 
     def _fill_block(self, idx: int, period_s: float, now: int) -> None:
         """Outputs for the next ``BLOCK_READS`` bursts from output ``idx`` at once: ``_compute``
@@ -359,15 +385,18 @@ class FakeAdis16448(FaultHost):
             k[0] = idx
         else:
             k = np.arange(idx, idx + BLOCK_READS, dtype=np.int64)
-        n = len(k)
         m = self._batch(np.rint(k * period_s * 1e9).astype(np.int64))  # (6, n)
-        if not np.isfinite(m).all():  # round() would raise on these one at a time
-            raise ValueError(f"motion source gave a non-finite value in samples {idx}.."
-                             f"{int(k[-1])}")
+        with np.errstate(over="ignore"):  # an overflow to inf is left out just below
+            m[:3] *= _LSB_PER_RAD_S
+            m[3:] *= _LSB_PER_MPS2
+        finite = np.isfinite(m).all(axis=0)
+        if not finite.all():
+            # round() raises on these one at a time: leave them to a burst that reads one.
+            m = m[:, finite]
+            k = k[finite]
+        n = len(k)
         g = m[:3]
         a = m[3:]
-        g *= _LSB_PER_RAD_S
-        a *= _LSB_PER_MPS2
         # Saturate, then round half to even (adding and removing 1.5·2**52 leaves the nearest
         # integer, as round() gives, for |x| < 2**51): with integer bounds the order is moot.
         np.maximum(g, -_GYRO_FS, out=g)
@@ -459,13 +488,21 @@ class FakeAdis16448(FaultHost):
             if self._batch is not None:
                 pos = self._blk_pos
                 blk_idx = self._blk_idx
-                if (pos < len(blk_idx) and blk_idx[pos] == idx and period_s == self._blk_period_s
-                        and self._blk_slow == (self.mag_gauss, self.pressure_mbar, self.temp_c)):
-                    self._blk_pos = pos + 1
-                    j = 24 * pos
-                    words = self._blk[j : j + 24]
+                if idx == self._sample_idx and period_s == self._sample_period_s:
+                    words = self._latched_bytes()  # the latched instant again: the same answer
                 else:
-                    words = self._block_words(idx, period_s, now)
+                    if (pos < len(blk_idx) and blk_idx[pos] == idx
+                            and period_s == self._blk_period_s and self._blk_slow == (
+                                self.mag_gauss, self.pressure_mbar, self.temp_c)):
+                        self._blk_pos = pos + 1
+                        j = 24 * pos
+                        words = self._blk[j : j + 24]
+                    else:
+                        words = self._block_words(idx, period_s, now)
+                    self._sample_idx = idx
+                    self._sample_period_s = period_s
+                    self._words = None
+                    self._latched = words
                 if not self._bursts:
                     self._first_burst_ns = now
                 self._bursts += 1
@@ -479,9 +516,12 @@ class FakeAdis16448(FaultHost):
                 if len(rx) != n:
                     rx = rx[:n] if len(rx) > n else rx + [0] * (n - len(rx))
                 return xfer2_result(data, rx)
-            if idx != self._sample_idx:
+            if idx != self._sample_idx or period_s != self._sample_period_s:
                 self._sample_idx = idx
+                self._sample_period_s = period_s
                 self._words = self._compute(round(idx * period_s * 1e9))
+            elif self._words is None:
+                self._words = _UNPACK11(self._latched)
             w0, w1, w2, w3, w4, w5, w6, w7, w8, w9, w10 = self._words
             diag = regs[_DIAG_STAT]
             if self.diag_clear_on_read:

@@ -171,6 +171,31 @@ def test_crc_on_negative_words(clock, corrupt):
     assert s.accel_mps2[0] == pytest.approx(-G0)
 
 
+def test_stuck_words_are_seen_whatever_the_first_word_answers(clock):
+    """The first word of a burst answers the previous frame, not the sensor: frozen outputs
+    are frozen even if it changes."""
+    drv, spy, _ = make(clock, stuck_reads=5)
+    drv.start()
+    words = [0, 25, 50, -75, 0, 0, 1200, 1, 2, 3, 50000, 100]
+    orig = spy.xfer2
+    n = [0]
+
+    def reply(data):
+        if len(data) <= 2:
+            return orig(data)
+        n[0] += 1
+        rx = burst(words)
+        rx[1] = n[0] & 0xFF
+        return rx
+
+    spy.xfer2 = reply
+    with pytest.raises(StuckError):
+        for _ in range(10):
+            clock.advance_ns(10 * MS)
+            drv.read()
+    assert n[0] == 6  # one burst and five bit-identical repeats
+
+
 def test_crc_fault_in_fake_raises(clock):
     drv, _, fake = make(clock)
     drv.start()

@@ -103,3 +103,69 @@ def test_fake_answers_as_spidev_does():
     # which the part flags as an SPI error and answers with 0xFF.
     clock.advance_ns(10_000_000)
     assert block.xfer2(tx) == [0xFF] * len(BURST)
+
+
+def test_random_register_environment_and_fault_changes_keep_the_paths_equal():
+    """A seeded run of everything that can change between bursts: the output rate, CRC_EN,
+    DIAG_STAT, the pending register read, the temperature, the clock error, faults added and
+    cleared, odd burst lengths and intervals, and an instant read twice."""
+    import random
+
+    g, a = _motion(n=2000, scale=20.0)
+    clock, block, scalar = _pair(g, a, t0_ns=1_500_000_000)
+    devs = (block, scalar)
+    r = random.Random(7)
+    for step in range(3000):
+        clock.advance_ns(r.choice([10_000_000, 10_000_000 + r.randint(-300_000, 300_000),
+                                   r.randint(10_000, 30_000_000), 0]))
+        x = r.random()
+        dec = r.randint(0, 5)
+        for dev in devs:
+            if x < 0.01:
+                dev.regs[0x36] = (dec << 8) | 1
+            elif x < 0.02:
+                dev.regs[0x34] ^= 0x0010
+            elif x < 0.03:
+                dev.temp_c = 10.0 + step % 7
+            elif x < 0.04:
+                dev.clock_error_ppm = float(step % 11 - 5) * 20.0
+            elif x < 0.045:
+                t = clock.monotonic_ns() / 1e9
+                dev.add_fault(("gyro-bias-step", "crc", "stuck")[step % 3], t, t + 0.2, 0.01)
+            elif x < 0.05:
+                dev.clear_faults()
+            elif x < 0.06:
+                dev._pending = (0x04, 0x3C, 0x00)[step % 3]
+            elif x < 0.07:
+                dev.regs[0x3C] |= 0x0008
+        n = r.choice([28, 28, 28, 26, 3, 14, 40])
+        assert block.xfer2([0x3E, 0x00] + [0] * (n - 2)) == scalar.xfer2(
+            [0x3E, 0x00] + [0] * (n - 2)), step
+
+
+def test_exact_ties_round_half_to_even():
+    """Rates and forces that land exactly on half an LSB: both paths round to even."""
+    from hal.fakes.adis16448 import _LSB_PER_MPS2, _LSB_PER_RAD_S
+
+    half = np.arange(-40, 40) + 0.5
+    g = np.repeat((half / _LSB_PER_RAD_S)[:, None], 3, axis=1)
+    a = np.repeat((half / _LSB_PER_MPS2)[:, None], 3, axis=1)
+    clock, block, scalar = _pair(np.repeat(g, 8, axis=0), np.repeat(a, 8, axis=0))
+    for _ in range(60):
+        clock.advance_ns(10_000_000)
+        assert block.xfer2(list(BURST)) == scalar.xfer2(list(BURST))
+
+
+def test_non_finite_motion_raises_only_where_it_is_read():
+    """A NaN 20 s ahead does not stop the bursts before it; reading it raises as one sample
+    at a time does."""
+    g, a = _motion(n=3000)
+    g[2000, 1] = np.nan
+    clock, block, scalar = _pair(g, a)
+    for _ in range(500):  # 5 s
+        clock.advance_ns(10_000_000)
+        assert block.xfer2(list(BURST)) == scalar.xfer2(list(BURST))
+    clock.advance_ns(15_000_000_000)  # t = 20 s: the NaN's sample
+    for dev in (block, scalar):
+        with pytest.raises(ValueError, match="NaN"):
+            dev.xfer2(list(BURST))
