@@ -51,3 +51,12 @@ def test_batch_is_the_per_call_function_to_the_bit():
     for ti, row in zip(t.tolist(), rows.T.tolist()):
         w, f = src(ti)
         assert list(w + f) == row, ti
+
+
+def test_batch_of_a_single_sample_holds_it():
+    src = source.unit_source(np.array([[0.1, 0.2, 0.3]]), np.array([[1.0, 2.0, 9.8]]), 100.0)
+    t = np.array([-10**9, 0, 5_000_000, 10**10])
+    rows = src.batch(t)  # type: ignore[attr-defined]
+    for ti, row in zip(t.tolist(), rows.T.tolist()):
+        w, f = src(ti)
+        assert list(w + f) == row == [0.1, 0.2, 0.3, 1.0, 2.0, 9.8]
