@@ -120,15 +120,6 @@ def _table16() -> list[int]:
 _UNPACK11 = struct.Struct(">11H").unpack_from  # a latched burst's 11 words
 
 
-def _pack_with_crc(w: tuple[int, ...]) -> bytes:
-    """The 11 output words and their burst CRC, as a burst carries them (24 bytes)."""
-    t = _table16()
-    r = t[t[t[t[t[t[t[t[t[t[t[0xFFFF ^ w[0]] ^ w[1]] ^ w[2]] ^ w[3]] ^ w[4]] ^ w[5]] ^ w[6]]
-                      ^ w[7]] ^ w[8]] ^ w[9]] ^ w[10]]
-    r = ~r & 0xFFFF
-    return struct.pack(">12H", *w, ((r & 0xFF) << 8) | (r >> 8))
-
-
 _TABLE16_ARRAY: list[np.ndarray] = []
 
 
@@ -146,6 +137,15 @@ def _crc_words(words: tuple[int, ...]) -> int:
         reg = t16[reg ^ w]
     reg = ~reg & 0xFFFF
     return ((reg & 0xFF) << 8) | (reg >> 8)
+
+
+def _pack_with_crc(w: tuple[int, ...]) -> bytes:
+    """The 11 output words and their burst CRC, as a burst carries them (24 bytes)."""
+    t = _TABLE16  # _crc_words unrolled: every burst of the one-sample path comes here
+    r = t[t[t[t[t[t[t[t[t[t[t[0xFFFF ^ w[0]] ^ w[1]] ^ w[2]] ^ w[3]] ^ w[4]] ^ w[5]] ^ w[6]]
+                      ^ w[7]] ^ w[8]] ^ w[9]] ^ w[10]]
+    r = ~r & 0xFFFF
+    return struct.pack(">12H", *w, ((r & 0xFF) << 8) | (r >> 8))
 
 
 _PACK = struct.Struct(">HH11H").pack  # the previous frame's answer, DIAG_STAT, 11 outputs
@@ -485,12 +485,14 @@ class FakeAdis16448(FaultHost):
             d = (regs[_SMPL_PRD] >> 8) & 0x1F
             period_s = (1 << d) / _INTERNAL_HZ / (1.0 + self.clock_error_ppm * 1e-6)
             idx = math.floor(now * 1e-9 / period_s + 1e-9)
-            if self._batch is not None:
-                pos = self._blk_pos
-                blk_idx = self._blk_idx
-                if idx == self._sample_idx and period_s == self._sample_period_s:
-                    words = self._latched_bytes()  # the latched instant again: the same answer
+            if idx == self._sample_idx and period_s == self._sample_period_s:
+                words = self._latched_bytes()  # the latched instant again: the same answer
+            else:
+                if self._batch is None:
+                    words = _pack_with_crc(self._compute(round(idx * period_s * 1e9)))
                 else:
+                    pos = self._blk_pos
+                    blk_idx = self._blk_idx
                     if (pos < len(blk_idx) and blk_idx[pos] == idx
                             and period_s == self._blk_period_s and self._blk_slow == (
                                 self.mag_gauss, self.pressure_mbar, self.temp_c)):
@@ -499,43 +501,19 @@ class FakeAdis16448(FaultHost):
                         words = self._blk[j : j + 24]
                     else:
                         words = self._block_words(idx, period_s, now)
-                    self._sample_idx = idx
-                    self._sample_period_s = period_s
-                    self._words = None
-                    self._latched = words
-                if not self._bursts:
-                    self._first_burst_ns = now
-                self._bursts += 1
-                diag = regs[_DIAG_STAT]
-                if self.diag_clear_on_read:
-                    regs[_DIAG_STAT] = 0
-                idle = self.idle_word
-                rx = [idle >> 8, idle & 0xFF, diag >> 8, diag & 0xFF]
-                rx += words if regs[_MSC_CTRL] & 0x0010 else words[:22]
-                n = len(data)
-                if len(rx) != n:
-                    rx = rx[:n] if len(rx) > n else rx + [0] * (n - len(rx))
-                return xfer2_result(data, rx)
-            if idx != self._sample_idx or period_s != self._sample_period_s:
                 self._sample_idx = idx
                 self._sample_period_s = period_s
-                self._words = self._compute(round(idx * period_s * 1e9))
-            elif self._words is None:
-                self._words = _UNPACK11(self._latched)
-            w0, w1, w2, w3, w4, w5, w6, w7, w8, w9, w10 = self._words
+                self._words = None
+                self._latched = words
+            if not self._bursts:
+                self._first_burst_ns = now
+            self._bursts += 1
             diag = regs[_DIAG_STAT]
             if self.diag_clear_on_read:
                 regs[_DIAG_STAT] = 0
-            if regs[_MSC_CTRL] & 0x0010:  # CRC_EN
-                t = _TABLE16
-                r = t[t[t[t[t[t[t[t[t[t[t[0xFFFF ^ w0] ^ w1] ^ w2] ^ w3] ^ w4] ^ w5] ^ w6] ^ w7]
-                                ^ w8] ^ w9] ^ w10]
-                r = ~r & 0xFFFF
-                rx = list(_PACK_CRC(self.idle_word, diag, w0, w1, w2, w3, w4, w5, w6, w7, w8,
-                                    w9, w10, ((r & 0xFF) << 8) | (r >> 8)))
-            else:
-                rx = list(_PACK(self.idle_word, diag, w0, w1, w2, w3, w4, w5, w6, w7, w8, w9,
-                                w10))
+            idle = self.idle_word
+            rx = [idle >> 8, idle & 0xFF, diag >> 8, diag & 0xFF]
+            rx += words if regs[_MSC_CTRL] & 0x0010 else words[:22]
             n = len(data)
             if len(rx) != n:
                 rx = rx[:n] if len(rx) > n else rx + [0] * (n - len(rx))
@@ -604,13 +582,7 @@ class FakeAdis16448(FaultHost):
         diag = self._diag(now)
         if self.diag_clear_on_read:
             regs[_DIAG_STAT] = 0
-        w0, w1, w2, w3, w4, w5, w6, w7, w8, w9, w10 = words
-        # _crc_words(words) unrolled: one 16-bit table lookup per word
-        t = _TABLE16
-        r = t[t[t[t[t[t[t[t[t[t[t[0xFFFF ^ w0] ^ w1] ^ w2] ^ w3] ^ w4] ^ w5] ^ w6] ^ w7] ^ w8]
-                      ^ w9] ^ w10]
-        r = ~r & 0xFFFF
-        crc = ((r & 0xFF) << 8) | (r >> 8)
+        crc = _crc_words(words)
         if self.max_speed_hz > 1_000_000:  # too fast: every data word's LSB flipped, b3 set
             diag |= 0x0008
             words = tuple(w ^ 0x0001 for w in words)
