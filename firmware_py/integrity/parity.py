@@ -26,6 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from firmware_py.codegen import compile_function
+
 _ZERO_TOL = 1e-12
 
 
@@ -253,12 +255,7 @@ def _compile(units: tuple[int, ...], h_held: np.ndarray, h_pinv: np.ndarray,
     lines.extend(_residual_lines(units, h_held, h_pinv, m_common))
     lines.append(f"    return ({', '.join(f'd{i}' for i in range(n3))},), ss, "
                  "(sf if sf > 0.0 else 0.0)")
-    src = "\n".join(lines)
-    ns: dict = {}
-    exec(compile(src, "<parity-evaluate>", "exec"), ns)  # noqa: S102 (source built from floats)
-    fn = ns["evaluate"]
-    fn.__doc__ = src
-    return fn
+    return compile_function("\n".join(lines), "evaluate", "<parity-evaluate>")
 
 
 def compile_tracking_step(sp: SubsetParity) -> Callable:
@@ -277,12 +274,7 @@ def compile_tracking_step(sp: SubsetParity) -> Callable:
     lines.extend(_residual_lines(units, sp.h_held, sp.h_held_pinv, sp.m_common))
     tracked = ", ".join(f"b{i} + al * d{i}" for i in range(n3))
     lines.append(f"    return ({', '.join(dn)},), ss, (sf if sf > 0.0 else 0.0), [{tracked}]")
-    src = "\n".join(lines)
-    ns: dict = {}
-    exec(compile(src, "<parity-step>", "exec"), ns)  # noqa: S102 (source built from floats)
-    fn = ns["step"]
-    fn.__doc__ = src
-    return fn
+    return compile_function("\n".join(lines), "step", "<parity-step>")
 
 
 def _unpack(units: tuple[int, ...]) -> str:

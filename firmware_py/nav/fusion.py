@@ -45,6 +45,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from firmware_py.codegen import compile_function
 from firmware_py.nav.errors import FusionError
 
 Vec3 = tuple[float, float, float]
@@ -296,11 +297,7 @@ def _compile_fuse_all(
     lines.append("    fusion._ca = ca")
     lines.append("    return w, f")
     src = "def fuse_all(fusion, gyro, accel):\n" + "\n".join(lines) + "\n"
-    ns: dict = {}
-    exec(compile(src, "<fusion-fuse-all>", "exec"), ns)  # noqa: S102 (source built from floats)
-    fn = ns["fuse_all"]
-    fn.__doc__ = src
-    return fn
+    return compile_function(src, "fuse_all", "<fusion-fuse-all>")
 
 
 class Fusion:
