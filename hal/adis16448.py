@@ -393,9 +393,11 @@ class Adis16448:
 
     # --- sample --------------------------------------------------------------------------------
 
-    def _burst(self) -> bytes:
-        """One burst's bytes as received, the previous frame's answer first."""
-        self._stall()
+    def _burst(self, now_ns: int) -> bytes:
+        """One burst's bytes as received, the previous frame's answer first (``now_ns``: the
+        clock just before, to see whether a stall is still due)."""
+        if now_ns < self._last_xfer_ns + self._stall_ns:
+            self._stall()
         try:
             rx = self.spi.xfer2(self._burst_tx)
         except OSError as exc:
@@ -406,19 +408,10 @@ class Adis16448:
 
     def read(self) -> ImuSample:
         """One burst (retried once on a CRC mismatch) decoded into SI, in the unit's axes."""
-        # The common case inline (burst, CRC, decode: one call, locals only); a stall still
-        # due, a CRC mismatch or a bad/stuck burst take the general path below.
-        clock = self.clock
-        t_ns = clock.monotonic_ns()
-        if t_ns < self._last_xfer_ns + self._stall_ns:
-            self._stall()
-        try:
-            rx = self.spi.xfer2(self._burst_tx)
-        except OSError as exc:
-            raise BusError(exc.errno, f"SPI burst failed: {exc.strerror or exc}") from exc
-        finally:
-            self._last_xfer_ns = clock.monotonic_ns()
-        raw = bytes(rx)
+        # The common case inline (CRC and decode: locals only); a CRC mismatch or a bad/stuck
+        # burst take the general path below.
+        t_ns = self.clock.monotonic_ns()
+        raw = self._burst(t_ns)
         if self.crc_enabled:
             if len(raw) < 28:
                 return self._read_retry(raw, t_ns)
@@ -439,7 +432,7 @@ class Adis16448:
     def _read_retry(self, raw: bytes, t_ns: int) -> ImuSample:
         """The first burst failed its CRC: one more burst, which must pass."""
         t_ns = self.clock.monotonic_ns()
-        raw = self._burst()
+        raw = self._burst(t_ns)
         if not self._crc_ok(raw):
             raise CrcError("burst CRC mismatch twice in a row")
         return self._decode(raw, self._unpack(raw), t_ns, SampleFlag.CRC_RETRIED)
