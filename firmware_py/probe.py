@@ -9,7 +9,6 @@ did not, 2 configuration error.
 from __future__ import annotations
 
 import argparse
-import sys
 
 HELP = "identify every configured unit on its bus (the first check after wiring)"
 
@@ -22,17 +21,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from firmware_py.service.cli import bus_factory
-    from firmware_py.service.config import load_config
-    from firmware_py.service.errors import ConfigError
+    from firmware_py.service.cli import bus_factory, load_config_or_report
     from hal.array import build_array
     from hal.clock import SystemClock
     from hal.probe import format_probe, probe
 
-    try:
-        config = load_config(args.config)
-    except ConfigError as exc:
-        print(f"shearer-ins: config error: {exc}", file=sys.stderr)
+    config = load_config_or_report(args.config)
+    if config is None:
         return 2
     clock = SystemClock()
     factory = bus_factory(config, clock, fake=args.fake)

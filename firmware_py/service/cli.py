@@ -93,11 +93,19 @@ def bus_factory(config: Config, clock: Any, *, fake: bool) -> Any:
     return LinuxBusFactory()
 
 
-def run(args: argparse.Namespace) -> int:
+def load_config_or_report(path: str) -> Config | None:
+    """The configuration at ``path``, or None after one line on stderr naming what is wrong
+    (the commands then exit 2)."""
     try:
-        config = load_config(args.config)
+        return load_config(path)
     except ConfigError as exc:
         print(f"shearer-ins: config error: {exc}", file=sys.stderr)
+        return None
+
+
+def run(args: argparse.Namespace) -> int:
+    config = load_config_or_report(args.config)
+    if config is None:
         return 2
     if not getattr(args, "debug", False):
         logging.getLogger().setLevel(config.logging.level.upper())
