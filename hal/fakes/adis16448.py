@@ -20,10 +20,10 @@ Written from the datasheet facts, not from the driver. Behaviour where HARDWARE.
   internal clock's tolerance: default 0 = exact). A read returns the latest output, computed
   only when a read asks for it (cost per read independent of the rate).
 - With no faults and a motion source that has ``batch`` (``firmware_py.sim.source``), the
-  outputs are computed ``BLOCK_READS`` at a time (numpy, the same floats and the same rounding
-  as one at a time) for the output instants the next bursts will read if they keep the mean
-  interval of the bursts since the last block (every instant when bursts come faster than two
-  output periods); a
+  outputs are computed up to ``BLOCK_READS`` at a time (numpy, the same floats and the same
+  rounding as one at a time) for the output instants the next bursts will read if they keep the
+  mean interval of the bursts since the last block (every instant when bursts come faster than
+  two output periods), never for more than twice as many bursts as that mean was taken over; a
   burst that reads another instant gets it computed alone, as without ``batch``.
 - The Bartlett filter (SENS_AVG [2:0]) and any averaging in the decimation are not emulated:
   outputs are unfiltered samples of the motion at the update instants, quantised to the LSB and
@@ -75,6 +75,10 @@ _WRITABLE = frozenset(
 
 _CRC_LOT = 0x1824
 BLOCK_READS = 2048  # output instants computed at once: 20 s of 100 Hz bursts, 48 KB
+# The first block, before any interval is known, and the shortest: a block predicts no further
+# ahead than twice the bursts its interval was measured over, so a start-up gap in a short
+# measurement misleads one short block, not 20 s of bursts.
+BLOCK_MIN = 64
 _ROUND = 1.5 * 2.0**52
 
 
@@ -370,21 +374,23 @@ class FakeAdis16448(FaultHost):
         return _pack_with_crc(self._compute(round(idx * period_s * 1e9)))
 
     def _fill_block(self, idx: int, period_s: float, now: int) -> None:
-        """Outputs for the next ``BLOCK_READS`` bursts from output ``idx`` at once: ``_compute``
-        without faults, element by element the same operations (instants, interpolation,
-        round half to even, saturation), then the burst CRC per sample."""
+        """Outputs for the next bursts (up to ``BLOCK_READS``) from output ``idx`` at once:
+        ``_compute`` without faults, element by element the same operations (instants,
+        interpolation, round half to even, saturation), then the burst CRC per sample."""
         assert self._batch is not None
-        step_ns = (now - self._first_burst_ns) // self._bursts if self._bursts else 0
+        bursts = self._bursts
+        step_ns = (now - self._first_burst_ns) // bursts if bursts else 0
+        reads = min(BLOCK_READS, max(BLOCK_MIN, 2 * bursts))
         self._bursts = 0
         self._first_burst_ns = now
         if step_ns >= 2e9 * period_s:
             # Where bursts every step_ns from now will land (the loop's next reads).
-            t = now + step_ns * np.arange(BLOCK_READS, dtype=np.int64)
+            t = now + step_ns * np.arange(reads, dtype=np.int64)
             k = np.floor(t * 1e-9 / period_s + 1e-9).astype(np.int64)
             k = k[k >= idx]
             k[0] = idx
         else:
-            k = np.arange(idx, idx + BLOCK_READS, dtype=np.int64)
+            k = np.arange(idx, idx + reads, dtype=np.int64)
         m = self._batch(np.rint(k * period_s * 1e9).astype(np.int64))  # (6, n)
         with np.errstate(over="ignore"):  # an overflow to inf is left out just below
             m[:3] *= _LSB_PER_RAD_S

@@ -6,7 +6,7 @@ import pytest
 
 from firmware_py.sim.source import unit_source
 from hal.clock import VirtualClock
-from hal.fakes.adis16448 import BLOCK_READS, FakeAdis16448
+from hal.fakes.adis16448 import BLOCK_MIN, BLOCK_READS, FakeAdis16448
 
 BURST = [0x3E, 0x00] + [0] * 26
 
@@ -169,3 +169,24 @@ def test_non_finite_motion_raises_only_where_it_is_read():
     for dev in (block, scalar):
         with pytest.raises(ValueError, match="NaN"):
             dev.xfer2(list(BURST))
+
+
+def test_a_gap_in_the_bursts_mispredicts_a_short_stretch_only():
+    """Bursts at 100 Hz with one 47 ms gap early on (as between alignment and loop): the block
+    that spans the gap and the one predicted from the interval measured across it miss, and
+    their instants are computed alone; both are short, and the blocks after them hit."""
+    g, a = _motion(n=6000)
+    clock, block, scalar = _pair(g, a)
+    alone = []
+    orig = block._compute
+    block._compute = lambda t_ns: alone.append(t_ns) or orig(t_ns)
+    steps = [10_000_000] * 30 + [47_000_000] + [10_000_000] * (2 * BLOCK_READS)
+    for i, step in enumerate(steps):
+        clock.advance_ns(step)
+        assert block.xfer2(list(BURST)) == scalar.xfer2(list(BURST))
+        if i == len(steps) - BLOCK_READS:
+            missed_early = len(alone)
+    # The gap falls in the first predicted block (BLOCK_MIN bursts); the next is measured
+    # across it and predicts at most twice as many: 3 * BLOCK_MIN, not a 2048-burst block.
+    assert 0 < missed_early <= 3 * BLOCK_MIN
+    assert len(alone) == missed_early  # the last 2048 bursts: every one from a block
