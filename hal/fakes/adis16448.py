@@ -227,8 +227,9 @@ class FakeAdis16448(FaultHost):
         self._blk_pos = 0
         self._blk_period_s = 0.0
         self._blk_slow: tuple[object, ...] | None = None
-        # Bursts served since the last fill and the first one's time: their mean interval
-        # predicts the next block's instants (on real time one interval carries the jitter).
+        # Bursts served since the last fill and that fill's (on-time) instant: their mean
+        # interval predicts the next block's instants (on real time one interval carries the
+        # jitter).
         self._bursts = 0
         self._first_burst_ns = 0
         self.mode = 0  # spidev opens in mode 0
@@ -379,16 +380,28 @@ class FakeAdis16448(FaultHost):
         interpolation, round half to even, saturation), then the burst CRC per sample."""
         assert self._batch is not None
         bursts = self._bursts
-        step_ns = (now - self._first_burst_ns) // bursts if bursts else 0
         reads = min(BLOCK_READS, max(BLOCK_MIN, 2 * bursts))
+        anchor = now
+        step_ns = 0
+        if bursts:
+            first = self._first_burst_ns
+            step_ns = (now - first) // bursts
+            # On real time this burst may come late: the other units' blocks, filled in the
+            # same cycle just before it, delay it by up to milliseconds. Predicting from it
+            # would put every later instant an output early; one step after the previous
+            # burst is on time (and the window's first instant was anchored the same way).
+            prev = self._last_xfer_ns
+            if prev is not None and 0 < now - (prev + step_ns) < step_ns // 2:
+                anchor = prev + step_ns
+                step_ns = (anchor - first) // bursts
         self._bursts = 0
-        self._first_burst_ns = now
+        self._first_burst_ns = anchor
         if step_ns >= 2e9 * period_s:
-            # Where bursts every step_ns from now will land (the loop's next reads).
-            t = now + step_ns * np.arange(reads, dtype=np.int64)
+            # Where bursts every step_ns from the anchor will land (the loop's next reads).
+            t = anchor + step_ns * np.arange(reads, dtype=np.int64)
             k = np.floor(t * 1e-9 / period_s + 1e-9).astype(np.int64)
-            k = k[k >= idx]
-            k[0] = idx
+            # This burst's own instant first (the anchor may lie an output or more before it).
+            k = np.concatenate((np.array([idx], dtype=np.int64), k[k > idx]))
         else:
             k = np.arange(idx, idx + reads, dtype=np.int64)
         m = self._batch(np.rint(k * period_s * 1e9).astype(np.int64))  # (6, n)
@@ -486,7 +499,6 @@ class FakeAdis16448(FaultHost):
                 and data[0] == 0x3E and data[1] == 0x00):
             # The loop's every read: a burst at a legal speed, nothing pending, no fault.
             # _burst and _outputs inlined (the same steps in the same order).
-            self._last_xfer_ns = now
             regs = self.regs
             d = (regs[_SMPL_PRD] >> 8) & 0x1F
             period_s = (1 << d) / _INTERNAL_HZ / (1.0 + self.clock_error_ppm * 1e-6)
@@ -511,8 +523,7 @@ class FakeAdis16448(FaultHost):
                 self._sample_period_s = period_s
                 self._words = None
                 self._latched = words
-            if not self._bursts:
-                self._first_burst_ns = now
+            self._last_xfer_ns = now  # after the block: a fill looks at the previous burst
             self._bursts += 1
             diag = regs[_DIAG_STAT]
             if self.diag_clear_on_read:

@@ -190,3 +190,40 @@ def test_a_gap_in_the_bursts_mispredicts_a_short_stretch_only():
     # across it and predicts at most twice as many: 3 * BLOCK_MIN, not a 2048-burst block.
     assert 0 < missed_early <= 3 * BLOCK_MIN
     assert len(alone) == missed_early  # the last 2048 bursts: every one from a block
+
+
+def test_a_burst_delayed_by_another_units_fill_does_not_shift_the_block():
+    """Two units read one after the other every 10 ms on real time: when the first fills its
+    block (about a millisecond of work) the second's burst comes late, and a block predicted
+    from that late instant would put every later burst an output early. It predicts from
+    one interval after the second unit's previous burst instead, and keeps hitting."""
+    g, a = _motion(n=6000)
+    clock, first, _ = _pair(g, a)
+    second = FakeAdis16448(unit_source(g, a, 100.0, 0), clock)
+    second.mode = 3
+    second.max_speed_hz = 1_000_000
+    fill = first._fill_block
+    delayed = []
+
+    def slow_fill(*args):
+        fill(*args)
+        clock.advance_ns(1_300_000)  # more than one output period (1.22 ms)
+        delayed.append(clock.monotonic_ns())
+
+    first._fill_block = slow_fill
+    alone = []
+    orig = second._compute
+    second._compute = lambda t_ns: alone.append(clock.monotonic_ns()) or orig(t_ns)
+    deadline = 0
+    for _ in range(3 * BLOCK_READS):
+        deadline += 10_000_000
+        clock.advance_ns(deadline - clock.monotonic_ns() + 50_000)
+        first.xfer2(list(BURST))
+        second.xfer2(list(BURST))
+    # The block measured from the very first burst (late, with nothing earlier to anchor
+    # on) misses, at most BLOCK_MIN bursts in the first second; after that only a late
+    # burst itself, one per fill of the first unit, is computed alone.
+    early = [t for t in alone if t < 1_000_000_000]
+    assert len(early) <= BLOCK_MIN
+    assert set(alone) - set(early) <= set(delayed)
+    assert len(delayed) >= 6
