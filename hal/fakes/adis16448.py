@@ -232,6 +232,7 @@ class FakeAdis16448(FaultHost):
         # jitter).
         self._bursts = 0
         self._first_burst_ns = 0
+        self._last_burst_ns = 0  # the previous burst served by the block path
         self.mode = 0  # spidev opens in mode 0
         self.max_speed_hz = 500_000
         self.frames = 0  # transfers seen (for tests and the bench)
@@ -390,8 +391,8 @@ class FakeAdis16448(FaultHost):
             # same cycle just before it, delay it by up to milliseconds. Predicting from it
             # would put every later instant an output early; one step after the previous
             # burst is on time (and the window's first instant was anchored the same way).
-            prev = self._last_xfer_ns
-            if prev is not None and 0 < now - (prev + step_ns) < step_ns // 2:
+            prev = self._last_burst_ns
+            if 0 < now - (prev + step_ns) < step_ns // 2:
                 anchor = prev + step_ns
                 step_ns = (anchor - first) // bursts
         self._bursts = 0
@@ -499,6 +500,7 @@ class FakeAdis16448(FaultHost):
                 and data[0] == 0x3E and data[1] == 0x00):
             # The loop's every read: a burst at a legal speed, nothing pending, no fault.
             # _burst and _outputs inlined (the same steps in the same order).
+            self._last_xfer_ns = now
             regs = self.regs
             d = (regs[_SMPL_PRD] >> 8) & 0x1F
             period_s = (1 << d) / _INTERNAL_HZ / (1.0 + self.clock_error_ppm * 1e-6)
@@ -523,7 +525,7 @@ class FakeAdis16448(FaultHost):
                 self._sample_period_s = period_s
                 self._words = None
                 self._latched = words
-            self._last_xfer_ns = now  # after the block: a fill looks at the previous burst
+            self._last_burst_ns = now  # after the block: a fill looks at the previous one
             self._bursts += 1
             diag = regs[_DIAG_STAT]
             if self.diag_clear_on_read:
