@@ -23,8 +23,8 @@ Written from the datasheet facts, not from the driver. Behaviour where HARDWARE.
   outputs are computed up to ``BLOCK_READS`` at a time (numpy, the same floats and the same
   rounding as one at a time) for the output instants the next bursts will read if they keep the
   mean interval of the bursts since the last block (every instant when bursts come faster than
-  two output periods), never for more than twice as many bursts as that mean was taken over; a
-  burst that reads another instant gets it computed alone, as without ``batch``.
+  two output periods), for twice as many bursts as that mean was taken over (64 at least, 2048
+  at most); a burst that reads another instant gets it computed alone, as without ``batch``.
 - The Bartlett filter (SENS_AVG [2:0]) and any averaging in the decimation are not emulated:
   outputs are unfiltered samples of the motion at the update instants, quantised to the LSB and
   saturated at ±1000 °/s, ±18 g; the real filter's group delay is not modelled.
@@ -231,7 +231,7 @@ class FakeAdis16448(FaultHost):
         # interval predicts the next block's instants (on real time one interval carries the
         # jitter).
         self._bursts = 0
-        self._first_burst_ns = 0
+        self._first_burst_ns: int | None = None  # None: no block yet, so no interval measured
         self._last_burst_ns = 0  # the previous burst served by the block path
         self.mode = 0  # spidev opens in mode 0
         self.max_speed_hz = 500_000
@@ -380,12 +380,13 @@ class FakeAdis16448(FaultHost):
         ``_compute`` without faults, element by element the same operations (instants,
         interpolation, round half to even, saturation), then the burst CRC per sample."""
         assert self._batch is not None
-        bursts = self._bursts
+        first = self._first_burst_ns
+        # Bursts before the first block (answered from the latch) measured nothing.
+        bursts = self._bursts if first is not None else 0
         reads = min(BLOCK_READS, max(BLOCK_MIN, 2 * bursts))
         anchor = now
         step_ns = 0
-        if bursts:
-            first = self._first_burst_ns
+        if first is not None and bursts:
             step_ns = (now - first) // bursts
             # On real time this burst may come late: the other units' blocks, filled in the
             # same cycle just before it, delay it by up to milliseconds. Predicting from it

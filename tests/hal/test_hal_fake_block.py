@@ -227,3 +227,22 @@ def test_a_burst_delayed_by_another_units_fill_does_not_shift_the_block():
     assert len(early) <= BLOCK_MIN
     assert set(alone) - set(early) <= set(delayed)
     assert len(delayed) >= 6
+
+
+def test_the_first_block_after_a_latched_burst_measures_no_interval():
+    """An output register read latches the current instant, and a burst in the same output
+    period answers from that latch without a block. The first block then has no interval to
+    go by (not one measured from clock 0, the whole clock reading): it is the dense one."""
+    g, a = _motion(n=20000)
+    clock, block, scalar = _pair(g, a, t0_ns=0)
+    clock.advance_ns(2_000_000_000)
+    alone = []
+    orig = block._compute
+    block._compute = lambda t_ns: alone.append(t_ns) or orig(t_ns)
+    for frame in ([0x04, 0x00], [0xA0, 0x00]):  # read XGYRO_OUT; its answer (a no-op write)
+        assert block.xfer2(list(frame)) == scalar.xfer2(list(frame))
+        clock.advance_ns(20_000)
+    for _ in range(1000):
+        assert block.xfer2(list(BURST)) == scalar.xfer2(list(BURST))
+        clock.advance_ns(10_000_000)
+    assert len(alone) <= BLOCK_MIN
