@@ -20,7 +20,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from machine_info import describe, reference_ms
+from machine_info import checkout, describe, reference_ms
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -30,7 +30,10 @@ def one_run(tree: Path, duration_s: float) -> dict:
         [sys.executable, "-m", "firmware_py.cli", "bench", "--quiet", "--json",
          "--duration", str(duration_s)],
         cwd=tree, env={**os.environ, "PYTHONPATH": str(tree)}, capture_output=True, text=True,
-        check=True)
+        check=False)
+    if out.returncode != 0:
+        last = out.stderr.strip().splitlines()[-1:] or [f"exit {out.returncode}"]
+        raise SystemExit(f"bench_pipeline: the bench failed in {tree}: {last[0]}")
     return json.loads(out.stdout)
 
 
@@ -42,7 +45,7 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     trees = {"this": ROOT}
     if a.against:
-        trees["against"] = a.against.resolve()
+        trees["against"] = checkout(a.against, "bench_pipeline")
     print(f"machine: {describe()}")
     runs: dict[str, list[dict]] = {k: [] for k in trees}
     for _ in range(a.runs):

@@ -6,6 +6,7 @@ import contextlib
 import os
 import platform
 import statistics
+import sys
 import time
 from pathlib import Path
 
@@ -46,3 +47,14 @@ def reference_ms(repeats: int = 7) -> float:
         _reference_work(20_000)
         times.append(time.perf_counter() - t0)
     return statistics.median(times) * 1e3
+
+
+def checkout(path: Path, script: str) -> Path:
+    """``path`` resolved, if it holds a shearer-ins checkout; else a one-line error, exit 2.
+    (Without one there, ``-m firmware_py.cli`` would silently run an installed copy.)"""
+    tree = path.resolve()
+    if not (tree / "firmware_py" / "cli.py").is_file():
+        print(f"{script}: {path} is not a shearer-ins checkout (no firmware_py/cli.py)",
+              file=sys.stderr)
+        raise SystemExit(2)
+    return tree
