@@ -8,11 +8,9 @@ scenario; the difference in instructions over the difference in cycles is what o
 costs: start-up, alignment and the simulator (built for the whole scenario either way) cancel
 out. ``telemetry-log`` runs in its own process and is not counted. About 3 % of the figure is
 the end-of-run evaluation of the extra poses (parsing ``pose.csv``), not the loop. String
-hashing is seeded (``PYTHONHASHSEED=0``). Counts of one tree still differ by up to about 8 %,
-most likely through the hand-overs between the loop and the writer thread (pure-Python
-``threading.Condition`` code; on virtual time the loop waits when the queue is full), whose
-number depends on how the threads were scheduled and how fast the logger drains; hence the
-median of ``--counts`` pairs. Each pair takes about a minute.
+hashing is seeded (``PYTHONHASHSEED=0``). Counts of one tree still differ by up to about 8 %
+(the hand-overs between the loop and the writer thread follow the threads' scheduling: a
+likely part of it); hence the median of ``--counts`` pairs. Each pair takes about a minute.
 
 Usage: python3 benchmarks/bench_instructions.py [--against DIR] [--counts N] [--short S]
        [--long S]
