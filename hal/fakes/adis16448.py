@@ -24,7 +24,8 @@ Written from the datasheet facts, not from the driver. Behaviour where HARDWARE.
   rounding as one at a time) for the output instants the next bursts will read if they keep the
   mean interval of the bursts since the last block (every instant when bursts come faster than
   two output periods), for twice as many bursts as that mean was taken over (64 at least, 2048
-  at most); a burst that reads another instant gets it computed alone, as without ``batch``.
+  at most); a burst that reads another instant gets it computed alone, as without ``batch``,
+  and a block that misses ``BLOCK_MISS_RUN`` bursts in a row is dropped for a fresh start.
 - The Bartlett filter (SENS_AVG [2:0]) and any averaging in the decimation are not emulated:
   outputs are unfiltered samples of the motion at the update instants, quantised to the LSB and
   saturated at ±1000 °/s, ±18 g; the real filter's group delay is not modelled.
@@ -79,6 +80,10 @@ BLOCK_READS = 2048  # output instants computed at once: 20 s of 100 Hz bursts, 4
 # ahead than twice the bursts its interval was measured over, so a start-up gap in a short
 # measurement misleads one short block, not 20 s of bursts.
 BLOCK_MIN = 64
+# Bursts in a row that a block missed (each computed alone) before it is dropped: its phase is
+# gone (a pause, a stalled loop), and the next block starts over as the first one did.
+# Jitter near an output boundary misses single bursts, never eight in a row.
+BLOCK_MISS_RUN = 8
 _ROUND = 1.5 * 2.0**52
 
 
@@ -233,6 +238,8 @@ class FakeAdis16448(FaultHost):
         self._bursts = 0
         self._first_burst_ns: int | None = None  # None: no block yet, so no interval measured
         self._last_burst_ns = 0  # the previous burst served by the block path
+        self._miss_pos = -1  # _blk_pos at the current run of misses, and its length
+        self._miss_run = 0
         self.mode = 0  # spidev opens in mode 0
         self.max_speed_hz = 500_000
         self.frames = 0  # transfers seen (for tests and the bench)
@@ -367,7 +374,15 @@ class FakeAdis16448(FaultHost):
                 self._blk_pos = pos + 1
                 return self._blk[24 * pos : 24 * pos + 24]
             if pos < len(self._blk_idx):  # between two expected instants: this one alone
-                return _pack_with_crc(self._compute(round(idx * period_s * 1e9)))
+                # A miss leaves _blk_pos where it was: an unchanged one is a run of misses.
+                if self._blk_pos != self._miss_pos:
+                    self._miss_pos = self._blk_pos
+                    self._miss_run = 0
+                self._miss_run += 1
+                if self._miss_run < BLOCK_MISS_RUN:
+                    return _pack_with_crc(self._compute(round(idx * period_s * 1e9)))
+                self._first_burst_ns = None  # the interval since the last block is spoilt too
+        self._miss_pos = -1
         self._fill_block(idx, period_s, now)
         if self._blk_idx[:1] == [idx]:
             self._blk_pos = 1

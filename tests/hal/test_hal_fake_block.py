@@ -6,7 +6,7 @@ import pytest
 
 from firmware_py.sim.source import unit_source
 from hal.clock import VirtualClock
-from hal.fakes.adis16448 import BLOCK_MIN, BLOCK_READS, FakeAdis16448
+from hal.fakes.adis16448 import BLOCK_MIN, BLOCK_MISS_RUN, BLOCK_READS, FakeAdis16448
 
 BURST = [0x3E, 0x00] + [0] * 26
 
@@ -246,3 +246,22 @@ def test_the_first_block_after_a_latched_burst_measures_no_interval():
         assert block.xfer2(list(BURST)) == scalar.xfer2(list(BURST))
         clock.advance_ns(10_000_000)
     assert len(alone) <= BLOCK_MIN
+
+
+@pytest.mark.parametrize("pause_ns", [47_000_000, 60_000_300_000, 10_003_000_000])
+def test_a_block_that_keeps_missing_is_replaced(pause_ns):
+    """Steady bursts, a pause (a stalled loop) that moves their phase, then steady bursts again:
+    the block predicted before the pause misses every burst after it. After BLOCK_MISS_RUN
+    misses in a row it is dropped and the next starts over, so a pause costs a few bursts
+    computed alone, not the rest of a 2048-burst block."""
+    g, a = _motion(n=16000)
+    clock, block, scalar = _pair(g, a)
+    alone = []
+    orig = block._compute
+    block._compute = lambda t_ns: alone.append(t_ns) or orig(t_ns)
+    for i in range(3000 + 3000):
+        clock.advance_ns(pause_ns if i == 3000 else 10_000_000)
+        assert block.xfer2(list(BURST)) == scalar.xfer2(list(BURST))
+        if i == 2999:
+            before = len(alone)
+    assert len(alone) - before <= 3 * BLOCK_MISS_RUN
