@@ -19,17 +19,14 @@ Usage: python3 benchmarks/bench_instructions.py [--against DIR] [--counts N] [--
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import re
 import shutil
 import statistics
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
-from machine_info import checkout, describe
+from machine_info import checkout, describe, run_bench
 
 ROOT = Path(__file__).resolve().parents[1]
 NAME = "bench_instructions"
@@ -37,23 +34,16 @@ NAME = "bench_instructions"
 
 def counted_run(tree: Path, duration_s: float, out_dir: Path) -> tuple[int, int]:
     """(instructions, loop cycles) of one bench run under callgrind."""
-    proc = subprocess.run(
-        ["valgrind", "--tool=callgrind", f"--callgrind-out-file={out_dir / 'cg.out'}",
-         sys.executable, "-m", "firmware_py.cli", "bench", "--quiet", "--json",
-         "--duration", str(duration_s)],
-        cwd=tree, env={**os.environ, "PYTHONPATH": str(tree), "PYTHONHASHSEED": "0"},
-        capture_output=True, text=True, check=False)
-    own = [ln for ln in proc.stderr.splitlines() if ln.strip() and not ln.startswith("==")]
-    if proc.returncode != 0:
-        raise SystemExit(f"{NAME}: the bench failed in {tree}: "
-                         f"{own[-1] if own else f'exit {proc.returncode}'}")
-    m = re.search(r"Collected : (\d+)", proc.stderr)
+    result, stderr = run_bench(
+        tree, duration_s, NAME, env={"PYTHONHASHSEED": "0"},
+        wrapper=["valgrind", "--tool=callgrind", f"--callgrind-out-file={out_dir / 'cg.out'}"])
+    m = re.search(r"Collected : (\d+)", stderr)
     if m is None:
         raise SystemExit(f"{NAME}: callgrind printed no instruction count")
     try:
-        cycles = int(json.loads(proc.stdout)["cycles"])
-    except (ValueError, KeyError, TypeError):
-        raise SystemExit(f"{NAME}: the bench in {tree} printed no JSON with 'cycles'") from None
+        cycles = int(result["cycles"])
+    except (KeyError, TypeError, ValueError):
+        raise SystemExit(f"{NAME}: the bench in {tree} printed no 'cycles'") from None
     return int(m.group(1)), cycles
 
 

@@ -38,8 +38,6 @@ DEG = math.pi / 180.0
 CHIP_OF_PRESET = {"adis16448": "adis16448", "mpu6050": "mpu6050", "paper": "mpu6050"}
 
 
-
-
 def unit_data(scenario: str, preset: str, seed: int, static_lead_s: float = 0.0):
     truth = scenarios.build(scenario, rate_hz=RATE_HZ, static_lead_s=static_lead_s)
     rots, arms = fusion.paper_layout()

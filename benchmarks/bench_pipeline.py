@@ -13,28 +13,17 @@ Usage: python3 benchmarks/bench_pipeline.py [--runs N] [--duration S] [--against
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
-import subprocess
-import sys
 from pathlib import Path
 
-from machine_info import checkout, describe, reference_ms
+from machine_info import checkout, describe, reference_ms, run_bench
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def one_run(tree: Path, duration_s: float) -> dict:
-    out = subprocess.run(
-        [sys.executable, "-m", "firmware_py.cli", "bench", "--quiet", "--json",
-         "--duration", str(duration_s)],
-        cwd=tree, env={**os.environ, "PYTHONPATH": str(tree)}, capture_output=True, text=True,
-        check=False)
-    if out.returncode != 0:
-        last = out.stderr.strip().splitlines()[-1:] or [f"exit {out.returncode}"]
-        raise SystemExit(f"bench_pipeline: the bench failed in {tree}: {last[0]}")
-    return json.loads(out.stdout)
+    return run_bench(tree, duration_s, "bench_pipeline")[0]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -37,8 +37,6 @@ from tests.sim import _refnav
 CMD = ["-m", "firmware_py.cli", "simulate", "--scenario", "undulation", "--errors", "paper"]
 
 
-
-
 def bench_cli(repeat: int) -> None:
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     times = []

@@ -1,14 +1,19 @@
-"""The one-line description of the measuring machine every benchmark prints with its figures."""
+"""What the benchmarks share: the one-line description of the measuring machine every benchmark
+prints with its figures, the machine's speed right now, and running another checkout's bench."""
 
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import platform
 import statistics
+import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 
 def describe() -> str:
@@ -58,3 +63,24 @@ def checkout(path: Path, script: str) -> Path:
               file=sys.stderr)
         raise SystemExit(2)
     return tree
+
+
+def run_bench(tree: Path, duration_s: float, script: str, *, wrapper: Sequence[str] = (),
+              env: dict[str, str] | None = None) -> tuple[dict[str, Any], str]:
+    """``shearer-ins bench --quiet --json --duration S`` of the checkout ``tree``, under
+    ``wrapper`` (e.g. valgrind) if given: (its JSON, its stderr). A run that fails, or prints
+    no JSON, ends the script with the bench's own last line (not a wrapper's ``==`` lines)."""
+    proc = subprocess.run(
+        [*wrapper, sys.executable, "-m", "firmware_py.cli", "bench", "--quiet", "--json",
+         "--duration", str(duration_s)],
+        cwd=tree, env={**os.environ, "PYTHONPATH": str(tree), **(env or {})},
+        capture_output=True, text=True, check=False)
+    own = [ln for ln in proc.stderr.splitlines() if ln.strip() and not ln.startswith("==")]
+    if proc.returncode != 0:
+        raise SystemExit(f"{script}: the bench failed in {tree}: "
+                         f"{own[-1] if own else f'exit {proc.returncode}'}")
+    try:
+        result = json.loads(proc.stdout)
+    except ValueError:
+        raise SystemExit(f"{script}: the bench in {tree} printed no JSON") from None
+    return result, proc.stderr
