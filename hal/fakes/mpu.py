@@ -102,21 +102,6 @@ class FakeMpu(FaultHost):
         self._sample_idx = -1
         self._frozen = False
 
-    @property
-    def asleep(self) -> bool:
-        return bool(self.regs[_PWR_MGMT_1] & 0x40)
-
-    @property
-    def sample_period_s(self) -> float:
-        """The sample period on the shared clock (the chip's clock runs ``clock_error_ppm`` fast)."""
-        dlpf = self.regs[_CONFIG] & 0x07
-        base = 8000.0 if dlpf in (0, 7) else 1000.0
-        return (1 + self.regs[_SMPLRT_DIV]) / base / (1.0 + self.clock_error_ppm * 1e-6)
-
-    @property
-    def sample_period_ns(self) -> int:
-        return round(1e9 * self.sample_period_s)
-
     def _latch(self, now: int) -> None:
         """Refresh the data registers for the sample instant ``now`` falls in."""
         if self.regs[_PWR_MGMT_1] & 0x40:
@@ -132,7 +117,7 @@ class FakeMpu(FaultHost):
                 self._fill(now)
                 return
         # Latest sample instant, in exact float periods (a rounded ns period would drift).
-        # sample_period_s inlined (the same expression).
+        # The sample period on the shared clock: the chip's clock runs clock_error_ppm fast.
         regs = self.regs
         base = 8000.0 if (regs[_CONFIG] & 0x07) in (0, 7) else 1000.0
         period_s = (1 + regs[_SMPLRT_DIV]) / base / (1.0 + self.clock_error_ppm * 1e-6)
