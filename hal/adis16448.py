@@ -410,6 +410,12 @@ class Adis16448:
             self._last_xfer_ns = self.clock.monotonic_ns()
         return bytes(rx)
 
+    def scale_factors(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """(gyro rad/s per LSB, accel m/s² per LSB) per axis: what ``read`` multiplies the
+        register counts by."""
+        g, a = GYRO_RPS_PER_LSB, ACCEL_MPS2_PER_LSB
+        return (g, g, g), (a, a, a)
+
     def read(self) -> ImuSample:
         """One burst (retried once on a CRC mismatch) decoded into SI, in the unit's axes."""
         # The common case inline (CRC and decode: locals only); a CRC mismatch or a bad/stuck
@@ -481,4 +487,5 @@ class Adis16448:
             diag,
             (mx * m, my * m, mz * m),
             baro * BARO_MBAR_PER_LSB,
+            (gx, gy, gz, ax, ay, az),
         )

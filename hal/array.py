@@ -224,6 +224,11 @@ class ImuArray:
     def infos(self) -> list[DeviceInfo | None]:
         return [u.info for u in self._units]
 
+    def scale_factors(self) -> list[tuple[tuple[float, ...], tuple[float, ...]] | None]:
+        """Per unit, its driver's (gyro, accel) LSB → SI factors per axis (``counts`` of its
+        samples times these are the samples), or None for a unit whose bus never opened."""
+        return [None if u.driver is None else u.driver.scale_factors() for u in self._units]
+
     # --- opening -------------------------------------------------------------------------------
     def _label(self, unit: _Unit) -> str:
         return f"unit {unit.spec.name} ({unit.spec.where})"

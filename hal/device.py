@@ -42,6 +42,10 @@ class Driver(Protocol):
 
     def read(self) -> ImuSample: ...
 
+    def scale_factors(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """(gyro, accel) LSB → SI factors per axis that ``read`` multiplies the counts by."""
+        ...
+
 
 DEFAULT_READ_RATE_HZ = 100.0
 

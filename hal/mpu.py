@@ -296,6 +296,12 @@ class _MpuBase:
     def _check_part(self, part: str) -> None:
         pass
 
+    def scale_factors(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """(gyro rad/s per LSB, accel m/s² per LSB) per axis for the configured ranges: what
+        ``read`` multiplies the register counts by."""
+        g, a = self._gyro_scale, self._accel_scale
+        return (g, g, g), (a, a, a)
+
     def read(self) -> ImuSample:
         """One 14-byte block read from ACCEL_XOUT_H, decoded into SI in the unit's axes."""
         t_ns = self.clock.monotonic_ns()
@@ -321,6 +327,7 @@ class _MpuBase:
             (ax * a, ay * a, az * a),
             t / self._temp_lsb + self._temp_off,
             flags,
+            counts=(gx, gy, gz, ax, ay, az),
         )
 
 

@@ -23,6 +23,12 @@ class ImuSample:
     """One reading of one unit.
 
     ``t_ns``: the injected clock's monotonic time of the read.
+    ``counts``: the chip's raw register counts the rates and forces were scaled from (gx, gy,
+    gz, ax, ay, az; int16), None from a source without registers. A sample's ``gyro_rps[i]``
+    is ``counts[i] * gyro_scale[i]`` and ``accel_mps2[i]`` is ``counts[3 + i] *
+    accel_scale[i]`` with the driver's ``scale_factors()``: the host rebuilds them from the
+    raw array frames with that one product (docs/PROTOCOL.md §4.5). A calibration's correction
+    leaves them as the chip gave them.
     ``gyro_rps``: angular rate, rad/s; ``accel_mps2``: specific force, m/s² (a level unit at rest
     reads about +9.8 on its up axis). Both in the unit's own axes: fusion applies ``R_kᵀ``.
     """
@@ -35,3 +41,4 @@ class ImuSample:
     diag_stat: int | None = None
     mag_gauss: Vec3 | None = None
     pressure_mbar: float | None = None
+    counts: tuple[int, int, int, int, int, int] | None = None

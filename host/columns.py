@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from host.attitude import heading_pitch_roll_deg
-from protocol.messages import MESSAGE_CLASSES, MESSAGE_VERSIONS, SCHEMA_OF, SCHEMAS
+from protocol.messages import MAX_UNITS, MESSAGE_CLASSES, MESSAGE_VERSIONS, SCHEMA_OF, SCHEMAS
 
 # Version of the files' layout (column naming, the derived columns), written into the Parquet
 # metadata beside each message's schema version. Bump when a column changes meaning.
@@ -56,15 +56,20 @@ _KNOWN: dict[str, tuple[tuple[str, ...], str | tuple[str, ...]]] = {
     "frames_dropped": (("frames_dropped",), "count"),
     "kind": (("kind",), ""),
     "text": (("text",), ""),
+    "present": (("present",), "bitmask"),
+    "odometer_count": (("odometer_count",), "count"),
+    "counts": (tuple(f"u{k + 1}_{a}" for k in range(MAX_UNITS)
+                     for a in ("gx", "gy", "gz", "ax", "ay", "az")), "LSB"),
 }
 HPR = (("heading_deg", "deg"), ("pitch_deg", "deg"), ("roll_deg", "deg"))
 # float32 fields print with 9 significant digits: enough to round-trip any float32 exactly;
 # float64 with 17.
 # binary16 with 5, which identify it.
-_FMT = {"f32": "%.9g", "f64": "%.17g", "u32": "%d", "u16": "%d", "u8": "%d", "f16[]": "%.5g"}
+_FMT = {"f32": "%.9g", "f64": "%.17g", "u32": "%d", "u16": "%d", "u8": "%d", "f16[]": "%.5g",
+        "i32": "%d", "i16": "%d"}
 DTYPE = {"f32": "float32", "f64": "float64", "u32": "int64", "u16": "int64", "u8": "int64",
          "u8?": "int64", "str": "string", "u8[]": "list<uint8>", "f32[]": "list<float32>",
-         "f16[]": "float16"}  # fmt: skip
+         "f16[]": "float16", "i32": "int64", "i16": "int64"}  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -135,6 +140,9 @@ def csv_row_writer(mtype: int, cls: type | None = None) -> Callable[[Any, str], 
             parts.append("m.t_ms / 1000.0")
         elif count == 1:
             parts.append(f"m.{name}")
+        elif kind == "i16":
+            # Raw array counts: the units the sender has, then 0 (its present bit clear).
+            parts.append(f"*m.{name}, *ZERO[len(m.{name}):{count}]")
         else:
             parts.append(f"*m.{name}")
         if name == "q" and count == 4:
@@ -143,7 +151,9 @@ def csv_row_writer(mtype: int, cls: type | None = None) -> Callable[[Any, str], 
         parts.append(str(int(cls.VERSION)))  # type: ignore[attr-defined]
     fmt = ",".join(c.fmt for c in csv_columns(mtype)) + "\n"
     src = f"lambda m, ht: FMT % ({', '.join(parts)},)"
-    return eval(src, {"FMT": fmt, "hpr": heading_pitch_roll_deg, "NAN": float("nan")})
+    zero = (0,) * (6 * MAX_UNITS)
+    return eval(src, {"FMT": fmt, "hpr": heading_pitch_roll_deg, "NAN": float("nan"),
+                      "ZERO": zero})
 
 
 def message_version(mtype: int) -> int:

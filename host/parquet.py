@@ -1,6 +1,6 @@
 """Parquet copies of a closed part's files (the ``parquet`` extra: pyarrow).
 
-``pose.parquet`` / ``raw.parquet`` hold the CSV's columns (read with the session's chunked reader,
+``pose.parquet`` / ``raw.parquet`` / ``raw_array.parquet`` hold the CSV's columns (read with the session's chunked reader,
 a killed logger's cut-off last row left out), float32 where the wire carries float32
 (so a value is the exact bits sent; the binary16 sd columns as float32 of the binary16 sent),
 ``status.parquet`` / ``events.parquet`` the JSONL records
@@ -21,7 +21,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from host.columns import LAYOUT_VERSION, Column, csv_columns, json_columns, message_version
-from protocol import TYPE_EVENT, TYPE_POSE, TYPE_RAW, TYPE_STATUS
+from protocol import TYPE_EVENT, TYPE_POSE, TYPE_RAW, TYPE_RAW_ARRAY, TYPE_STATUS
 
 ROW_GROUP_ROWS = 65_536  # ~3 MB of pose columns: bounded memory, still large groups
 _JSON_BATCH = 20_000
@@ -113,7 +113,8 @@ def convert_part(part_dir: Path) -> list[Path]:
     part = f"{part_dir.parent.name}/{part_dir.name}"
     done = []
     for mtype, src in ((TYPE_STATUS, "status.jsonl"), (TYPE_EVENT, "events.jsonl"),
-                       (TYPE_RAW, "raw.csv"), (TYPE_POSE, "pose.csv")):  # fmt: skip
+                       (TYPE_RAW, "raw.csv"), (TYPE_RAW_ARRAY, "raw_array.csv"),
+                       (TYPE_POSE, "pose.csv")):  # fmt: skip
         path = part_dir / src
         if not path.exists():
             continue

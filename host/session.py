@@ -4,8 +4,8 @@ stream (docs/HOST.md).
 A session folder holds parts, ``date=YYYY-MM-DD/part=NNNNNN/`` (the host's local date when the
 part opened; numbers run on across logger restarts). Each part is a complete recording of its
 stretch of time: ``capture.bin`` (the exact bytes received, starting and ending at a frame
-boundary, so a part replays alone), ``pose.csv``, ``status.jsonl``, ``events.jsonl``, ``raw.csv``
-(only if raw frames arrived), ``part.json`` (``"state": "open"`` while written, ``"closed"`` once
+boundary, so a part replays alone), ``pose.csv``, ``status.jsonl``, ``events.jsonl``, ``raw.csv`` and
+``raw_array.csv`` (only if such raw frames arrived), ``part.json`` (``"state": "open"`` while written, ``"closed"`` once
 flushed and fsynced, ``"recovered"`` when a later start found it open) and, with ``--parquet``,
 ``pose.parquet``, ``status.parquet``, ``events.parquet`` (and ``raw.parquet``). ``session.json``
 at the top holds the last run's link counters.
@@ -46,6 +46,7 @@ from protocol import (
     OVERRUN,
     TYPE_POSE,
     TYPE_RAW,
+    TYPE_RAW_ARRAY,
     ZUPT,
     Decoder,
     Event,
@@ -53,6 +54,7 @@ from protocol import (
     Pose,
     PoseV2,
     Raw,
+    RawArray,
     Status,
 )
 
@@ -63,7 +65,9 @@ RAW_COLUMNS = tuple(c.name for c in csv_columns(TYPE_RAW))
 # One row writer per pose version: a part whose sender was upgraded mid-part holds both.
 _POSE_ROWS = {Pose: csv_row_writer(TYPE_POSE, Pose), PoseV2: csv_row_writer(TYPE_POSE, PoseV2)}
 _RAW_ROW = csv_row_writer(TYPE_RAW)
-_INT_COLUMNS = ("seq", "flags", "unit", "version")
+RAW_ARRAY_COLUMNS = tuple(c.name for c in csv_columns(TYPE_RAW_ARRAY))
+_RAW_ARRAY_ROW = csv_row_writer(TYPE_RAW_ARRAY)
+_INT_COLUMNS = ("seq", "flags", "unit", "version", "present", "odometer_count")
 # Columns an earlier logger's file lacks (its header is a leading part of ours), read as these.
 _MISSING = {"version": 1.0}
 SD_COLUMNS = ("sd_h_m", "sd_u_m", "sd_heading_deg")
@@ -72,7 +76,8 @@ AIDING_BITS = (("zupt", AIDED_ZUPT), ("nhc", AIDED_NHC), ("odometer", AIDED_ODOM
 
 PART_JSON = "part.json"
 LOCK_FILE = ".lock"
-DATA_FILES = ("capture.bin", "pose.csv", "status.jsonl", "events.jsonl", "raw.csv")
+DATA_FILES = ("capture.bin", "pose.csv", "status.jsonl", "events.jsonl", "raw.csv",
+              "raw_array.csv")
 _PART_RE = re.compile(r"part=(\d+)$")
 _DATE_RE = re.compile(r"date=(\d{4}-\d{2}-\d{2})$")
 CHUNK_ROWS = 16384  # pose rows per chunk when reading: ~15 MB at its peak, and fastest
@@ -163,6 +168,7 @@ class PartWriter:
         self.status = self._open("status.jsonl", "w")
         self.events = self._open("events.jsonl", "w")
         self.raw: IO[str] | None = None
+        self.raw_array: IO[str] | None = None
         self._write(self.pose, "pose.csv", ",".join(POSE_COLUMNS) + "\n")
         self.flush()
         try:
@@ -220,6 +226,12 @@ class PartWriter:
                 self.raw = self._open("raw.csv", "w")
                 self._write(self.raw, "raw.csv", ",".join(RAW_COLUMNS) + "\n")
             self._write(self.raw, "raw.csv", _RAW_ROW(msg, _host_time(host_time_s)))
+        elif tm is RawArray:
+            if self.raw_array is None:
+                self.raw_array = self._open("raw_array.csv", "w")
+                self._write(self.raw_array, "raw_array.csv", ",".join(RAW_ARRAY_COLUMNS) + "\n")
+            self._write(self.raw_array, "raw_array.csv",
+                        _RAW_ARRAY_ROW(msg, _host_time(host_time_s)))
 
     def host_event(self, kind: str, text: str, host_time_s: float) -> None:
         """A record from the logger itself (link, disk, retention), beside the device's events."""

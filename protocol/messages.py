@@ -15,11 +15,12 @@ a payload that ends at any appended field.
 
 from __future__ import annotations
 
+import json
 import math
 import struct
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import msgpack
 
@@ -32,6 +33,7 @@ TYPE_POSE = 1
 TYPE_STATUS = 2
 TYPE_EVENT = 3
 TYPE_RAW = 4
+TYPE_RAW_ARRAY = 5
 
 # --- pose flag bits (docs/PROTOCOL.md §4.1) ------------------------------------------------
 ALIGNED = 0x0001  # initial alignment finished; attitude and position are valid
@@ -280,6 +282,159 @@ class Raw:
     NAME: ClassVar[str] = "raw"
 
 
+@dataclass(frozen=True)
+class RawArray:
+    """One loop cycle of the whole array as the chips gave it (docs/PROTOCOL.md §4.5): each
+    unit's raw register counts and the odometer's count, for re-navigation after the pass.
+
+    ``present``: bit k set, unit k's counts are its sample of this cycle (clear: no sample,
+    its counts are sent as 0). ``odometer_count``: the odometer's signed count since the
+    service started (0 without one; int32). ``counts``: six int16 per unit, gx gy gz ax ay az
+    in the unit's own axes, units 0…n−1 (n = ``len(counts) // 6``, 1…8). The scale factors
+    that turn them into the service's samples come once per session in the configuration
+    event (``session_config_events``); ``rebuild_sample`` applies them.
+    """
+
+    seq: int
+    t_ms: int
+    present: int
+    odometer_count: int
+    counts: tuple[int, ...]
+
+    TYPE: ClassVar[int] = TYPE_RAW_ARRAY
+    VERSION: ClassVar[int] = 1
+    NAME: ClassVar[str] = "raw_array"
+
+    @property
+    def n_units(self) -> int:
+        return len(self.counts) // 6
+
+    def unit_counts(self, k: int) -> tuple[int, ...] | None:
+        """Unit k's six counts, or None when its sample is missing this cycle."""
+        if not self.present >> k & 1:
+            return None
+        return self.counts[6 * k : 6 * k + 6]
+
+
+RAW_ARRAY_MAX_UNITS = 8  # the present mask's bits
+# The payload: fixarray(3), type, version, bin8 (0xC4, length) of seq u32, t_ms u32, present u8,
+# odometer_count i32, then 6 int16 per unit; all big-endian.
+_RAW_ARRAY_HEAD = struct.Struct(">IIBi")
+_RAW_ARRAY_PREFIX = bytes((0x93, TYPE_RAW_ARRAY, 1, 0xC4))
+_I32 = (-(1 << 31), (1 << 31) - 1)
+
+
+def _pack_raw_array(m: RawArray) -> bytes:
+    n = len(m.counts)
+    if n == 0 or n % 6 or n // 6 > RAW_ARRAY_MAX_UNITS:
+        raise EncodeError(f"counts: {n} values, expected 6 per unit for 1..{RAW_ARRAY_MAX_UNITS}"
+                          " units")
+    units = n // 6
+    _check_int("seq", m.seq, U32_MAX)
+    _check_int("t_ms", m.t_ms, U32_MAX)
+    _check_int("present", m.present, (1 << units) - 1)
+    c = m.odometer_count
+    if isinstance(c, bool) or not isinstance(c, int) or not _I32[0] <= c <= _I32[1]:
+        raise EncodeError(f"odometer_count: {c!r} is not an int32")
+    try:
+        body = _RAW_ARRAY_HEAD.pack(m.seq, m.t_ms, m.present, c) + struct.pack(
+            f">{n}h", *m.counts)
+    except struct.error:
+        bad = next((i for i, x in enumerate(m.counts)
+                    if isinstance(x, bool) or not isinstance(x, int) or not -32768 <= x <= 32767),
+                   0)  # fmt: skip
+        raise EncodeError(f"counts[{bad}]: {m.counts[bad]!r} is not an int16") from None
+    return _RAW_ARRAY_PREFIX + bytes((len(body),)) + body
+
+
+def _unpack_raw_array(version: int, obj: list[object]) -> RawArray:
+    if len(obj) < 3:
+        raise PayloadError(f"{len(obj)} elements, at least 3 expected")
+    body = obj[2]
+    if type(body) is not bytes:
+        raise PayloadError(f"bin expected, got {type(body).__name__}")
+    n = len(body) - _RAW_ARRAY_HEAD.size
+    if n <= 0 or n % 12 or n // 12 > RAW_ARRAY_MAX_UNITS:
+        raise PayloadError(f"raw_array: {len(body)} bytes of counts and header, expected "
+                           f"{_RAW_ARRAY_HEAD.size} + 12 per unit")
+    seq, t_ms, present, odo = _RAW_ARRAY_HEAD.unpack_from(body)
+    if present >> (n // 12):
+        raise PayloadError(f"raw_array: present mask {present:#x} names a unit beyond {n // 12}")
+    counts = struct.unpack_from(f">{n // 2}h", body, _RAW_ARRAY_HEAD.size)
+    return RawArray(seq, t_ms, present, odo, counts)
+
+
+def rebuild_sample(counts: Sequence[int], gyro_scale: Sequence[float],
+                   accel_scale: Sequence[float]) -> tuple[Vec3, Vec3]:
+    """A unit's (gyro rad/s, accel m/s²) from its six counts and its per-axis scale factors:
+    the drivers' own product ``count * scale``, so the result is the service's sample bit for
+    bit (a numpy rebuild, int64 counts times float64 scales, gives the same bits)."""
+    g, a = gyro_scale, accel_scale
+    return ((counts[0] * g[0], counts[1] * g[1], counts[2] * g[2]),
+            (counts[3] * a[0], counts[4] * a[1], counts[5] * a[2]))
+
+
+# --- the session's configuration document, in ``config`` events (§4.3.1) --------------------
+
+SESSION_FORMAT = "shearer-ins session 1"
+SESSION_CHUNK = 800  # characters of the document per event (ASCII JSON, within MAX_TEXT)
+_SESSION_CODE = "session"
+
+
+class SessionConfigError(ProtocolError, ValueError):
+    """The chunks of a session's configuration document are incomplete or not its JSON."""
+
+
+def session_config_events(seq: int, t_ms: int, doc: dict[str, Any]) -> list[Event]:
+    """The session's configuration document (a JSON object; floats round-trip exactly) as
+    ``config`` events with ``code`` ``session k/n`` and a chunk of the JSON as ``text``;
+    ``seq`` is the first event's sequence number."""
+    text = json.dumps({"format": SESSION_FORMAT, **doc}, separators=(",", ":"),
+                      allow_nan=False)  # fmt: skip
+    chunks = [text[i : i + SESSION_CHUNK] for i in range(0, len(text), SESSION_CHUNK)]
+    n = len(chunks)
+    return [Event((seq + i) & U32_MAX, t_ms, "config", None, c, f"{_SESSION_CODE} {i + 1}/{n}", ())
+            for i, c in enumerate(chunks)]  # fmt: skip
+
+
+def session_chunk_index(code: str | None) -> tuple[int, int] | None:
+    """(k, n) of a ``config`` event's code ``session k/n``, None for any other event code."""
+    if not isinstance(code, str) or not code.startswith(_SESSION_CODE + " "):
+        return None
+    k, _, n = code[len(_SESSION_CODE) + 1 :].partition("/")
+    if not (k.isdigit() and n.isdigit()) or not 1 <= int(k) <= int(n):
+        return None
+    return int(k), int(n)
+
+
+def join_session_config(chunks: Sequence[tuple[str | None, str]]) -> dict[str, Any]:
+    """The document from its events' (code, text) in the order received. Raises
+    SessionConfigError naming the missing chunk or the JSON's fault."""
+    got: dict[int, str] = {}
+    total = None
+    for code, text in chunks:
+        kn = session_chunk_index(code)
+        if kn is None:
+            continue
+        k, n = kn
+        if total is not None and n != total:
+            raise SessionConfigError(f"configuration chunks of {total} and of {n} mixed")
+        total = n
+        got[k] = text
+    if total is None:
+        raise SessionConfigError("no configuration document (no config event with code session k/n)")
+    missing = [k for k in range(1, total + 1) if k not in got]
+    if missing:
+        raise SessionConfigError(f"configuration chunk {missing[0]} of {total} missing")
+    try:
+        doc = json.loads("".join(got[k] for k in range(1, total + 1)))
+    except json.JSONDecodeError as exc:
+        raise SessionConfigError(f"configuration document: not JSON ({exc.msg} at {exc.pos})") from None
+    if not isinstance(doc, dict) or doc.get("format") != SESSION_FORMAT:
+        raise SessionConfigError(f"configuration document: format is not {SESSION_FORMAT!r}")
+    return doc
+
+
 def face_end_fix_event(
     seq: int, t_ms: int, end: str, innovation_enu_m: Sequence[float], chainage_m: float
 ) -> Event:
@@ -303,13 +458,13 @@ def odometer_event(seq: int, t_ms: int, excluded: bool, reason: str, detail: str
                  reason, ())  # fmt: skip
 
 
-Message = Pose | Status | Event | Raw
+Message = Pose | Status | Event | Raw | RawArray
 # Every (type, version) the decoder reads; MESSAGE_CLASSES holds each type's current version.
 MESSAGE_VERSIONS: dict[tuple[int, int], type] = {
-    (c.TYPE, c.VERSION): c for c in (Pose, PoseV2, Status, Event, Raw)
+    (c.TYPE, c.VERSION): c for c in (Pose, PoseV2, Status, Event, Raw, RawArray)
 }
-MESSAGE_CLASSES: dict[int, type] = {c.TYPE: c for c in (PoseV2, Status, Event, Raw)}
-TYPE_NAMES: dict[int, str] = {c.TYPE: c.NAME for c in (Pose, Status, Event, Raw)}
+MESSAGE_CLASSES: dict[int, type] = {c.TYPE: c for c in (PoseV2, Status, Event, Raw, RawArray)}
+TYPE_NAMES: dict[int, str] = {c.TYPE: c.NAME for c in (Pose, Status, Event, Raw, RawArray)}
 
 # Field kinds and the msgpack format the encoder writes for each:
 #   u8 0xCC, u16 0xCD, u32 0xCE (big-endian), f32 0xCA, f64 0xCB, str str8 0xD9 / str16 0xDA,
@@ -363,6 +518,15 @@ SCHEMA_OF: dict[type, tuple[tuple[str, str, int], ...]] = {
         ("gyro_rps", "f32", 3),
         ("accel_mps2", "f32", 3),
         ("temp_c", "f32", 1),
+    ),
+    # Packed into one bin on the wire (§4.5); the schema names its columns in the logger's
+    # files: counts as 6 per unit for MAX_UNITS units.
+    RawArray: (
+        ("seq", "u32", 1),
+        ("t_ms", "u32", 1),
+        ("present", "u8", 1),
+        ("odometer_count", "i32", 1),
+        ("counts", "i16", 6 * MAX_UNITS),
     ),
 }
 # The first field appended to a version without bumping it: it and the fields after it may be
@@ -512,6 +676,8 @@ def _pack_value(name: str, kind: str, x: object, out: list[bytes]) -> None:
 def pack_payload(msg: Message) -> bytes:
     """The msgpack payload of ``msg``. Raises EncodeError naming the field that does not fit."""
     tm = type(msg)
+    if isinstance(msg, RawArray) and tm is RawArray:
+        return _pack_raw_array(msg)
     # Exact types (isinstance only narrows for the type checker): a subclass takes the
     # checking path.
     if isinstance(msg, Pose) and tm in (Pose, PoseV2) and (
@@ -671,6 +837,8 @@ def unpack_payload(payload: bytes | bytearray) -> Message:
     cls = MESSAGE_VERSIONS.get((mtype, version))
     if cls is None:
         raise PayloadError(f"{current.NAME} schema version {version}")  # type: ignore[attr-defined]
+    if cls is RawArray:
+        return _unpack_raw_array(version, obj)
     schema = SCHEMA_OF[cls]
     need = _n_elements(schema[: _N_REQUIRED[cls]])
     if len(obj) < need:

@@ -24,7 +24,7 @@ def correct_sample(s: ImuSample, c: UnitCorrection) -> ImuSample:
         s.t_ns,
         (g0 * gx + g1 * gy + g2 * gz, g3 * gx + g4 * gy + g5 * gz, g6 * gx + g7 * gy + g8 * gz),
         (a0 * ax + a1 * ay + a2 * az, a3 * ax + a4 * ay + a5 * az, a6 * ax + a7 * ay + a8 * az),
-        s.temp_c, s.flags, s.diag_stat, s.mag_gauss, s.pressure_mbar,
+        s.temp_c, s.flags, s.diag_stat, s.mag_gauss, s.pressure_mbar, s.counts,
     )
 
 

@@ -54,12 +54,13 @@ from protocol import (
     HEALTH_OK,
     Event,
     PoseV2,
-    Raw,
+    RawArray,
     Status,
     encode,
     encode_pose,
     face_end_fix_event,
     make_flags,
+    session_config_events,
 )
 
 log = logging.getLogger(__name__)
@@ -198,7 +199,7 @@ class Service:
         self.events_sent = 0
         self.zupts = 0
         self._t_start_ns = 0
-        self._seq = {"pose": 0, "status": 0, "event": 0, "raw": 0}
+        self._seq = {"pose": 0, "status": 0, "event": 0, "raw_array": 0}
         self._last_ping_ns: int | None = None
         self._ping_every_ns: int | None = None
         self._closed = False
@@ -211,7 +212,12 @@ class Service:
         self._lost_since_ns: int | None = None  # when every unit was lost
         self._last_step_deadline = 0
         self._overrun_pending = False
-        self._raw_every = 0  # cycles between raw frames (0: none)
+        # Read cycles between raw array frames (0: none); the config loader allows only
+        # integer decimations of the loop rate.
+        self._raw_every = (round(self.rate_hz / config.logging.raw_rate_hz)
+                           if config.logging.raw_rate_hz > 0 else 0)
+        self._raw_cycles = 0  # read cycles so far, alignment included
+        self._odo_reading: Any = None  # the odometer's latest reading (hal.odometer)
         self._g_local = 0.0  # normal gravity at the configured position, for ZUPT
         wd = self.notifier.watchdog_interval_s
         if wd:
@@ -322,6 +328,7 @@ class Service:
         except (OSError, ValueError, RuntimeError) as exc:
             raise StartupError(f"building the unit array failed: {exc}") from exc
         self.unit_starts = starts
+        self._send_session_config()
         ok = [bool(getattr(s, "ok", False)) for s in starts]
         self.started_units = ok
         failed = []
@@ -370,6 +377,19 @@ class Service:
         self.notifier.ready(f"aligned; navigating from {math.degrees(st.lat_rad):.6f}, "
                             f"{math.degrees(st.lon_rad):.6f}")
 
+    def _send_session_config(self) -> None:
+        """The session's configuration document (``Config.session_document``: what the host
+        needs to rebuild the raw array frames' samples and re-navigate them) as ``config``
+        events, once, after the units started (their drivers know the scale factors)."""
+        scales = getattr(self.array, "scale_factors", None)
+        doc = self.config.session_document(
+            scales() if scales is not None else [None] * len(self.names), self._raw_every)
+        for ev in session_config_events(self._seq["event"], self._t_ms(self.clock.monotonic_ns()),
+                                        doc):
+            self._next_seq("event")
+            self.writer.send(encode(ev))
+            self.events_sent += 1
+
     def _align(self, is_stopped: Callable[[], bool]) -> bool:
         """Static levelling over ``static_s`` at the loop rate (SPEC §4: pitch/roll from the
         fused accelerometers; heading from configuration; optional gyro bias). The cycles
@@ -412,6 +432,7 @@ class Service:
                     self.writer.send(encode(self._status_msg(now)))
                     self.notifier.status(f"aligning: {i / self.rate_hz:.0f} of {al.static_s:g} s")
                 samples = self._read()
+                self._raw_cycle(samples, now)
                 usable = self._check(now, samples)
                 fused = self._fuse(samples, usable)
                 if fused is None:
@@ -495,7 +516,7 @@ class Service:
             sim_aided.turn_on_accel_sd(model, units), cfg.aiding.scale_sd)
         odo = None
         if self.odometer is not None:
-            self._odo_m = float(self.odometer.read().distance_m)
+            self._odo_m = self._read_odometer()
             odo = np.array([self._odo_m])
         try:
             nav = aided.Navigator([start.state], start.cov[None], params, self.aiding,
@@ -607,7 +628,7 @@ class Service:
 
         nav = self.navigator
         if self.odometer is not None:
-            self._odo_m = float(self.odometer.read().distance_m)
+            self._odo_m = self._read_odometer()
         self._acted = 0
         self._epoch = False
         c = nav.samples_per_epoch
@@ -682,8 +703,7 @@ class Service:
         status frame and ``STATUS=`` text; the watchdog ping."""
         self.writer.send(frame)
         self.cycles += 1
-        if self._raw_every and self.cycles % self._raw_every == 0:
-            self._send_raw(samples, self._t_ms(now_ns))
+        self._raw_cycle(samples, now_ns)
         if self.cycles % max(1, round(self.rate_hz)) == 0:
             self._once_a_second(now_ns)
         self._watchdog(now_ns)
@@ -724,8 +744,6 @@ class Service:
         stats = self.stats
         perf = self.cost_timer
         period_ns = sched.period_ns
-        self._raw_every = (max(1, round(self.rate_hz / cfg.logging.raw_rate_hz))
-                           if cfg.logging.raw_rate_hz > 0 else 0)
         self._g_local = earth.gravity(math.radians(cfg.position.lat_deg), cfg.position.h_m)
         gc_budget = GcBudget(cfg.realtime.gc)
         if not self._aligned_from_schedule or \
@@ -774,11 +792,44 @@ class Service:
         self.shutdown("stopped")
         return self.summary()
 
-    def _send_raw(self, samples: Sequence[ImuSample | None], t_ms: int) -> None:
+    def _read_odometer(self) -> float:
+        """Read the odometer (the filter's reading of the cycle); the raw array frame of the
+        cycle carries the same reading's count."""
+        r = self.odometer.read()
+        self._odo_reading = r
+        return float(r.distance_m)
+
+    def _raw_cycle(self, samples: Sequence[ImuSample | None], now_ns: int) -> None:
+        """Every read cycle (alignment and loop): a raw array frame each ``_raw_every``-th,
+        the first one in the first cycle."""
+        every = self._raw_every
+        if every:
+            if self._raw_cycles % every == 0:
+                self._send_raw(samples, now_ns)
+            self._raw_cycles += 1
+
+    def _send_raw(self, samples: Sequence[ImuSample | None], now_ns: int) -> None:
+        """The cycle's raw array frame: each unit's register counts as its driver read them
+        (before any calibration) and the odometer's count of this cycle's reading (read now
+        if the filter did not read it in this cycle)."""
+        counts: list[int] = []
+        present = 0
         for k, s in enumerate(samples):
-            if s is not None:
-                self.writer.send(encode(Raw(self._next_seq("raw"), t_ms, k, s.gyro_rps,
-                                            s.accel_mps2, s.temp_c)))
+            c = None if s is None else s.counts
+            if c is None:
+                counts += (0, 0, 0, 0, 0, 0)
+            else:
+                counts += c
+                present |= 1 << k
+        odo = 0
+        if self.odometer is not None:
+            r = self._odo_reading
+            if r is None or r.t_ns < now_ns:
+                self._read_odometer()
+                r = self._odo_reading
+            odo = int(r.count)
+        self.writer.send(encode(RawArray(self._next_seq("raw_array"), self._t_ms(now_ns),
+                                         present, odo, tuple(counts))))
 
     def _once_a_second(self, now_ns: int) -> None:
         self.writer.send(encode(self._status_msg(now_ns)))

@@ -12,6 +12,7 @@ import dataclasses
 import math
 import re
 import tomllib
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -284,6 +285,56 @@ class Config:
                else "no calibration")
         )
 
+
+    def session_document(self, scale_factors: Sequence[Any], raw_every: int) -> dict[str, Any]:
+        """The session's configuration document (docs/PROTOCOL.md §4.3.1), sent once at
+        start-up in ``config`` events: what the host needs to rebuild the raw array frames'
+        samples bit for bit (each unit's scale factors and calibration correction, the
+        odometer's metres per count) and to navigate them as the service does (rates, start
+        point and heading, mounting, alignment, aiding). ``scale_factors``: per unit the
+        driver's (gyro, accel) per-axis LSB → SI factors, or None (its bus never opened).
+        Floats go as JSON numbers, which round-trip float64 exactly."""
+        cal = self.calibration.data
+        by = cal.by_name() if cal is not None else {}
+        units = []
+        for u, sf in zip(self.units, scale_factors, strict=True):
+            c = by.get(u.name)
+            units.append({
+                "name": u.name, "chip": u.chip, "bus": u.bus,
+                "rotation": [list(r) for r in u.rotation], "lever_arm_m": list(u.lever_arm_m),
+                "gyro_scale": None if sf is None else [float(x) for x in sf[0]],
+                "accel_scale": None if sf is None else [float(x) for x in sf[1]],
+                "calibration": None if c is None else {
+                    "gyro_bias": list(c.gyro_bias), "gyro_matrix": [list(r) for r in c.gyro_matrix],
+                    "accel_bias": list(c.accel_bias),
+                    "accel_matrix": [list(r) for r in c.accel_matrix]},
+            })  # fmt: skip
+        al, a, o = self.alignment, self.aiding, self.odometer
+        return {
+            "rate_hz": self.loop.rate_hz,
+            "raw_decimation": raw_every,
+            "position": {"lat_deg": self.position.lat_deg, "lon_deg": self.position.lon_deg,
+                         "h_m": self.position.h_m},
+            "alignment": {"static_s": al.static_s, "heading_deg": al.heading_deg,
+                          "pitch_deg": al.pitch_deg, "roll_deg": al.roll_deg,
+                          "gyro_bias_calibration": al.gyro_bias_calibration,
+                          "accel_bias_calibration": al.accel_bias_calibration},
+            "units": units,
+            "min_units": self.array.min_units,
+            "integrity": self.integrity.enabled,
+            "calibration_file": self.calibration.file,
+            "odometer": {"source": o.source, "m_per_count": o.m_per_count,
+                         "direction": o.direction, "lever_arm_m": list(o.lever_arm_m)},
+            "aiding": {
+                "kinds": list(a.kinds), "filter_rate_hz": a.filter_rate_hz,
+                "nhc_sd_mps": a.nhc_sd_mps, "odometer_sd_mps": a.odometer_sd_mps,
+                "still_window_s": a.still_window_s, "heading_sd_deg": a.heading_sd_deg,
+                "fix_window_m": a.fix_window_m, "web_enu_m": list(a.web_enu_m),
+                "errors": a.errors, "scale_sd": a.scale_sd,
+                "face_ends": [{"name": e.name, "chainage_m": e.chainage_m,
+                               "enu_m": list(e.enu_m), "sd_m": e.sd_m} for e in a.face_ends],
+            },
+        }
 
     def _odometer_summary(self) -> str:
         o = self.odometer
@@ -742,6 +793,12 @@ def load_config_text(text: str, source_name: str = "<config>",
         level=lg.string("level", "info", choices=LOG_LEVELS),
         raw_rate_hz=lg.number("raw_rate_hz", 0.0, lo=0.0, hi=loop.rate_hz),
     )
+    if logging_cfg.raw_rate_hz > 0:
+        every = loop.rate_hz / logging_cfg.raw_rate_hz
+        if abs(every - round(every)) > 1e-9 * every:
+            ok = ", ".join(_fmt(loop.rate_hz / k) for k in range(1, 6))
+            lg.fail(lg.key("raw_rate_hz"), f"{_fmt(logging_cfg.raw_rate_hz)} Hz does not divide "
+                    f"the loop rate {_fmt(loop.rate_hz)} Hz by an integer ({ok}, … Hz do)")
     lg.done()
 
     zt = top.table("zupt")

@@ -28,7 +28,11 @@ def _service(text: str, writer, *, present=None, clock=None, notifier=None, **kw
 
 
 def _events(msgs):
-    return [(m.kind, m.unit, m.text) for m in msgs if isinstance(m, Event)]
+    """The events, without the session configuration document's chunks."""
+    from protocol import session_chunk_index
+
+    return [(m.kind, m.unit, m.text) for m in msgs
+            if isinstance(m, Event) and session_chunk_index(m.code) is None]
 
 
 def test_full_array_starts_aligns_and_streams(list_writer: ListWriter):
@@ -169,18 +173,40 @@ def test_stop_during_alignment_returns_without_ready(list_writer: ListWriter):
 
 
 def test_raw_frames_at_the_configured_rate(list_writer: ListWriter):
-    from protocol import Raw
+    """Raw array frames every 10th read cycle from the first alignment cycle on, and the
+    session document's scale factors rebuild the driver's own samples bit for bit."""
+    from hal.array import ImuArray
+    from protocol import RawArray, join_session_config, rebuild_sample
+
+    seen: list[list] = []
+
+    class Recording(ImuArray):
+        def read(self):
+            out = super().read()
+            seen.append(out)
+            return out
 
     text = config_text(static_s=0.2).replace("[integrity]", "[logging]\nraw_rate_hz = 10\n\n"
                                              "[integrity]")
-    svc, _, _ = _service(text, list_writer)
+    svc, _, _ = _service(text, list_writer, build_array=Recording)
     svc.start()
     svc.run(max_cycles=100)
-    raws = [m for m in list_writer.messages() if isinstance(m, Raw)]
-    assert len(raws) == 10 * 4  # 10 Hz over 1 s, one frame per unit
-    assert sorted({r.unit for r in raws}) == [0, 1, 2, 3]
+    msgs = list_writer.messages()
+    raws = [m for m in msgs if isinstance(m, RawArray)]
+    assert len(seen) == 20 + 100  # the alignment's 0.2 s, then the loop's cycles
+    assert len(raws) == 12 and [r.seq for r in raws] == list(range(12))
+    assert [r.t_ms for r in raws] == [raws[0].t_ms + 100 * i for i in range(12)]
+    doc = join_session_config([(m.code, m.text) for m in msgs if isinstance(m, Event)])
+    assert doc["raw_decimation"] == 10 and doc["rate_hz"] == 100.0
+    units = doc["units"]
+    for r, samples in zip(raws, seen[::10], strict=True):
+        assert r.present == 0b1111 and r.odometer_count == 0
+        for k, s in enumerate(samples):
+            g, a = rebuild_sample(r.unit_counts(k), units[k]["gyro_scale"],
+                                  units[k]["accel_scale"])
+            assert g == s.gyro_rps and a == s.accel_mps2  # exact, not approximate
     # Unit 2 is mounted 180° about y: its z axis reads -g at rest, in its own axes.
-    assert all(r.accel_mps2[2] < -9.0 for r in raws if r.unit == 1)
+    assert all(r.unit_counts(1)[5] * units[1]["accel_scale"][2] < -9.0 for r in raws)
 
 
 def test_zupt_holds_velocity_at_rest(list_writer: ListWriter):

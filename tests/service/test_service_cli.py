@@ -112,7 +112,8 @@ def test_sigterm_during_the_loop_stops_cleanly(tmp_path):
     # Finished the cycle, then: a final status and the stop event, in that order, last.
     assert isinstance(msgs[-2], Status)
     assert isinstance(msgs[-1], Event) and msgs[-1].kind == "stop"
-    assert [m.kind for m in msgs if isinstance(m, Event)][:3] == ["start", "config", "aligned"]
+    assert [m.kind for m in msgs if isinstance(m, Event) and not m.code][:3] == \
+        ["start", "config", "aligned"]
     assert "WATCHDOG=1" in notes and "STOPPING=1" in notes
     assert notes.index("STOPPING=1") > max(i for i, n in enumerate(notes) if "READY=1" in n)
 

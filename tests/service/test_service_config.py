@@ -192,3 +192,20 @@ def test_every_key_is_documented_in_the_example():
         for f in dataclasses.fields(cls):
             # Written as `key = value` (possibly commented out) or named in the units legend.
             assert re.search(rf"^#?\s*{f.name}\s*(=|\s)", text, re.MULTILINE), f"{section}.{f.name}"
+
+
+@pytest.mark.parametrize("rate", ["100", "50", "25", "20", "12.5", "1", "0"])
+def test_raw_rate_divides_the_loop_rate(rate: str):
+    cfg = load_config_text(MINIMAL + f"\n[logging]\nraw_rate_hz = {rate}\n", "raw.toml")
+    assert cfg.logging.raw_rate_hz == float(rate)
+
+
+@pytest.mark.parametrize("rate", ["30", "99", "0.3"])
+def test_a_raw_rate_that_is_no_integer_decimation_is_refused(rate: str):
+    msg = _err(MINIMAL + f"\n[logging]\nraw_rate_hz = {rate}\n")
+    assert msg.startswith("config.toml: logging.raw_rate_hz: ")
+    assert "does not divide the loop rate 100 Hz by an integer (100, 50, 33.3333, 25, 20" in msg
+
+
+def test_a_raw_rate_above_the_loop_rate_is_refused():
+    assert "logging.raw_rate_hz" in _err(MINIMAL + "\n[logging]\nraw_rate_hz = 200\n")
