@@ -112,6 +112,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", metavar="DIR",
                         help="keep telemetry-log's session files here (default: a temporary "
                              "folder, removed afterwards)")
+    parser.add_argument("--raw-rate", type=float, default=0.0, metavar="HZ",
+                        help="also send raw array frames at HZ (the loop rate divided by an "
+                             "integer: 100, 50, 25, …), for `telemetry-log export` and "
+                             "`shearer-ins navigate` after the run (default 0: none)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
     parser.epilog = (f"fault specs: {GRAMMAR}\nfault kinds: {', '.join(KINDS)}\n\n"
@@ -175,7 +179,7 @@ ENCODER_PINS = (17, 27)
 
 def config_text(inputs: BenchInputs, chip: str, *, align_s: float, port: str, realtime: bool,
                 baud: int, calibrate: bool = False, aiding: Sequence[str] = (),
-                errors: str = DEFAULT_ERRORS) -> str:
+                errors: str = DEFAULT_ERRORS, raw_rate_hz: float = 0.0) -> str:
     """The bench's configuration, written as a user would write it (same loader as `run`).
 
     The integrity monitor's noise figures are the error preset's (the emulated sensors carry
@@ -183,7 +187,7 @@ def config_text(inputs: BenchInputs, chip: str, *, align_s: float, port: str, re
     off, since ideal outputs repeat bit for bit at rest and would read as stuck units.
     ``aiding``: the filter's kinds; the encoder is then configured as the simulator's default
     odometer model (``sim.odometer``), the face ends as the scenario's, the filter's noise
-    figures as the ``errors`` preset's.
+    figures as the ``errors`` preset's. ``raw_rate_hz``: raw array frames at that rate (0: none).
     """
     truth = inputs.truth
     heading, pitch, roll = (math.degrees(x) for x in truth.angles_rad[0])
@@ -206,6 +210,7 @@ def config_text(inputs: BenchInputs, chip: str, *, align_s: float, port: str, re
         "[uart]", f"port = {json.dumps(port)}", f"baud = {baud}",
         f"policy = {json.dumps('drop' if realtime else 'block')}",
         "[array]", "min_units = 3",
+        "[logging]", f"raw_rate_hz = {raw_rate_hz!r}",
         *integrity,
         # As the example configuration on the Pi; on virtual time the loop runs flat out and
         # must not starve the writer thread and the logger.
@@ -385,7 +390,7 @@ def _split_cpus(logger_pid: int) -> set[int] | None:
 def run_once(inputs: BenchInputs, chip: str, *, out_dir: Path, realtime: bool, align_s: float,
              baud: int, calibrate: bool = False, faults: Sequence[Any] = (),
              progress: Callable[[float], None] | None = None, aiding: Sequence[str] = (),
-             errors: str = DEFAULT_ERRORS, seed: int = 0) -> BenchRun:
+             errors: str = DEFAULT_ERRORS, seed: int = 0, raw_rate_hz: float = 0.0) -> BenchRun:
     """Service + fakes + pty + telemetry-log for one scenario run. Raises BenchError.
 
     With ``aiding`` the haulage encoder is emulated: ``hal.fakes.encoder.FakeEncoder`` drives
@@ -409,7 +414,8 @@ def run_once(inputs: BenchInputs, chip: str, *, out_dir: Path, realtime: bool, a
         logger.wait_ready()
         config = load_config_text(
             config_text(inputs, chip, align_s=align_s, port=logger.port, realtime=realtime,
-                        baud=baud, calibrate=calibrate, aiding=aiding, errors=errors),
+                        baud=baud, calibrate=calibrate, aiding=aiding, errors=errors,
+                        raw_rate_hz=raw_rate_hz),
             "bench.toml")
         clock: Any = SystemClock() if realtime else VirtualClock()
         # The reference's t = 0 is now; the service's own clock starts with start() below, a
@@ -638,7 +644,8 @@ def bench(args: argparse.Namespace, faults: Sequence[Any] = ()) -> dict[str, Any
         tmp = Path(tempfile.mkdtemp(prefix="shearer-bench-"))
         out = tmp
     try:
-        aided_kw = {"aiding": aiding, "errors": args.errors, "seed": args.seed}
+        aided_kw = {"aiding": aiding, "errors": args.errors, "seed": args.seed,
+                    "raw_rate_hz": getattr(args, "raw_rate", 0.0)}
         run = run_once(inputs, args.chip, out_dir=out / "session" if faults else out,
                        realtime=args.realtime, align_s=args.align_s, baud=args.baud,
                        calibrate=args.calibrate, faults=faults, progress=progress, **aided_kw)
@@ -799,6 +806,10 @@ def run(args: argparse.Namespace) -> int:
         problem = f"--baud must be > 0, got {args.baud}"
     elif args.calibrate and args.align_s == 0:
         problem = "--calibrate measures the biases while levelling: it needs --align-s > 0"
+    elif not (args.raw_rate == 0 or (0 < args.raw_rate <= RATE_HZ and abs(
+            RATE_HZ / args.raw_rate - round(RATE_HZ / args.raw_rate)) < 1e-9 * RATE_HZ)):
+        problem = (f"--raw-rate {args.raw_rate:g}: must be 0 or the loop rate {RATE_HZ:g} Hz "
+                   "divided by an integer (100, 50, 33.333…, 25, …)")
     elif args.aiding.strip() != "none" and args.align_s == 0:
         problem = "--aiding: the filter starts from the levelling: it needs --align-s > 0"
     if problem:

@@ -41,20 +41,41 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("directory", metavar="DIR", help="a recording (meta.json, unitK.csv, …)")
     parser.add_argument("--out", required=True, metavar="OUT",
                         help="output directory (trajectory.csv is written there)")
-    parser.add_argument("--aiding", default="zupt,nhc,odometer,fixes", metavar="LIST",
+    # Defaults: a recording exported from a session (`telemetry-log export`) names the
+    # service's own settings in meta.json's "navigate"; else the values in DEFAULTS.
+    parser.add_argument("--aiding", default=None, metavar="LIST",
                         help="zupt,nhc,odometer,fixes (any of them) or none "
-                        "(default: all four)")
-    parser.add_argument("--errors", default="adis16448", metavar="PRESET",
+                        "(default: the exported session's, else all four)")
+    parser.add_argument("--errors", default=None, metavar="PRESET",
                         help="the units' error figures the filter assumes "
-                        f"({', '.join(sim_errors.PRESETS)}; default adis16448)")
-    parser.add_argument("--align-s", type=float, default=10.0, metavar="S",
-                        help="stand-still at the start used for levelling (default 10 s)")
-    parser.add_argument("--nhc-sd", type=float, default=aided.AidingConfig.nhc_sd_mps,
+                        f"({', '.join(sim_errors.PRESETS)}; default: the session's, else "
+                        "adis16448)")
+    parser.add_argument("--align-s", type=float, default=None, metavar="S",
+                        help="stand-still at the start used for levelling (default: the "
+                        "session's alignment, else 10 s)")
+    parser.add_argument("--nhc-sd", type=float, default=None,
                         metavar="M/S", help="sd of the no-sideways-motion constraint")
-    parser.add_argument("--odometer-sd", type=float, default=0.01, metavar="M/S",
+    parser.add_argument("--odometer-sd", type=float, default=None, metavar="M/S",
                         help="sd of the odometer's speed over one filter interval")
-    parser.add_argument("--scale-sd", type=float, default=0.01, metavar="FRACTION",
-                        help="1σ of the odometer's scale factor before the run (default 0.01)")
+    parser.add_argument("--scale-sd", type=float, default=None, metavar="FRACTION",
+                        help="1σ of the odometer's scale factor before the run (default: the "
+                        "session's, else 0.01)")
+
+
+DEFAULTS = {"aiding": "zupt,nhc,odometer,fixes", "errors": "adis16448", "align_s": 10.0,
+            "nhc_sd": aided.AidingConfig.nhc_sd_mps, "odometer_sd": 0.01, "scale_sd": 0.01}
+
+
+def _settle(args: argparse.Namespace, meta: dict) -> None:
+    """Fill the options not given: from an exported session's ``navigate`` settings (the
+    service's), else DEFAULTS."""
+    session = meta.get("navigate") if isinstance(meta.get("navigate"), dict) else {}
+    for key, default in DEFAULTS.items():
+        if getattr(args, key) is None:
+            v = session.get(key, default)
+            if key == "aiding" and isinstance(v, list):
+                v = ",".join(v) or "none"
+            setattr(args, key, v)
 
 
 def _usage(msg: str) -> int:
@@ -63,6 +84,11 @@ def _usage(msg: str) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
+    try:
+        rec = recording.read(args.directory)
+    except recording.RecordingError as exc:
+        return _usage(str(exc))
+    _settle(args, rec.extra)
     try:
         kinds = aided.parse_kinds(args.aiding)
     except NavError as exc:
@@ -74,10 +100,6 @@ def run(args: argparse.Namespace) -> int:
                    ("--odometer-sd", args.odometer_sd), ("--scale-sd", args.scale_sd)):
         if not (math.isfinite(v) and v > 0):
             return _usage(f"{opt} must be > 0, got {v}")
-    try:
-        rec = recording.read(args.directory)
-    except recording.RecordingError as exc:
-        return _usage(str(exc))
     out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -111,6 +133,7 @@ def navigate(
     """The aided solution of a recording → (E, 18) rows of ``TRAJECTORY_COLUMNS``."""
     rate = rec.rate_hz
     n = len(rec.t_s)
+    # The service's start-up: levelling over the first i0 samples, the filter from the next.
     i0 = round(align_s * rate)
     if i0 < 2 or i0 >= n - 1:
         raise ValueError(f"--align-s {align_s} s does not fit a recording of {n / rate:.1f} s")
@@ -119,7 +142,7 @@ def navigate(
         # The reading last made at or before each sample instant (the drive's counter).
         idx = np.searchsorted(rec.odometer_t_s, rec.t_s, side="right") - 1
         odo = np.where(idx >= 0, rec.odometer_m[np.maximum(idx, 0)], rec.odometer_m[0])
-        if np.any(odo[: i0 + 1] != odo[0]):
+        if np.any(odo[:i0] != odo[0]):
             raise ValueError(f"the odometer counts within the first {align_s} s: the machine "
                              "must stand for the alignment (shorten --align-s)")
     elif kinds & {"zupt", "odometer", "fixes"}:
@@ -130,7 +153,7 @@ def navigate(
     model = sim_errors.get_preset(preset)
     params = sim_aided.filter_params(model, units, rate)
     start = aided.align_start(
-        wb[: i0 + 1], fb[: i0 + 1], rate, float(rec.t_s[i0]), rec.lat_deg, rec.lon_deg,
+        wb[:i0], fb[:i0], rate, float(rec.t_s[i0 - 1]), rec.lat_deg, rec.lon_deg,
         rec.h_m, rec.heading_deg, rec.heading_sd_deg, params,
         sim_aided.turn_on_accel_sd(model, units), scale_sd,
     )
@@ -142,12 +165,12 @@ def navigate(
     )
     nav = aided.Navigator([start.state], start.cov[None], params, cfg, rate,
                           start.gyro_bias[None], start.accel_bias[None],
-                          odometer_m=None if odo is None else odo[i0:i0 + 1])
+                          odometer_m=None if odo is None else odo[i0 - 1:i0])
     c = nav.samples_per_epoch
-    n_ep = (n - 1 - i0) // c
+    n_ep = (n - i0) // c
     rows = np.empty((n_ep, len(TRAJECTORY_COLUMNS)))
     for e in range(n_ep):
-        lo = i0 + 1 + e * c
+        lo = i0 + e * c
         nav.epoch(wb[None, lo:lo + c], fb[None, lo:lo + c],
                   None if odo is None else odo[lo + c - 1:lo + c])
         ang = np.degrees(att.angles_from_quat_array(nav.q))[0]

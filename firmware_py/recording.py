@@ -10,7 +10,8 @@ feed their own data in it. A recording is a directory:
   none), each ``{"name", "chainage_m", "enu_m": [e, n, u], "sd_m"}``; ``web_enu_m`` (optional,
   default zeros). Any other key is kept in ``Recording.extra``.
 * ``unit1.csv`` … ``unitN.csv``: header ``t_s,gx,gy,gz,ax,ay,az``; seconds, rad/s, m/s², the
-  unit's own axes; the same strictly increasing times in every file.
+  unit's own axes; the same strictly increasing times in every file, at ``rate_hz`` without
+  gaps (no step longer than 1.5 intervals).
 * ``odometer.csv`` (optional): header ``t_s,distance_m``; the cumulative signed distance, m.
 
 ``read`` refuses anything else with a ``RecordingError`` naming the file, the line and the
@@ -31,6 +32,8 @@ import numpy as np
 UNIT_COLUMNS = ("t_s", "gx", "gy", "gz", "ax", "ay", "az")
 ODOMETER_COLUMNS = ("t_s", "distance_m")
 FORMAT = "shearer-ins recording 1"
+# A step between samples longer than this many intervals at rate_hz is a gap (samples missing).
+GAP_INTERVALS = 1.5
 _KNOWN = {
     "format",
     "rate_hz",
@@ -377,12 +380,23 @@ def read(directory: str | Path) -> Recording:
         raise _bad(extra_unit.name, f"present, but meta.json units lists {len(units)} units")
     assert t_s is not None
     if len(t_s) > 1:
-        med = float(np.median(np.diff(t_s)))
+        dt = np.diff(t_s)
+        med = float(np.median(dt))
         if abs(med * rate - 1.0) > 0.01:
             raise _bad(
                 "meta.json",
                 f"rate_hz {rate:g} but unit1.csv's median interval is {med:.6g} s "
                 f"({1.0 / med:.4g} Hz)",
+            )
+        gap = np.flatnonzero(dt * rate > GAP_INTERVALS)
+        if gap.size:
+            i = int(gap[0])
+            raise _bad_line(
+                "unit1.csv", i + 3,
+                f"t_s {float(t_s[i + 1])!r} follows {float(t_s[i])!r}: a gap of "
+                f"{float(dt[i]):.6g} s (about {round(float(dt[i]) * rate) - 1} samples missing"
+                f"{f', and {gap.size - 1} more gaps' if gap.size > 1 else ''}); the samples "
+                "must follow each other at rate_hz (an export's gaps.csv lists its gaps)",
             )
 
     odo_t = odo_m = None

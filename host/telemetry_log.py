@@ -5,6 +5,7 @@ telemetry-log --port /dev/ttyUSB0 [--baud 230400] [--out DIR] [--append] [--rota
               [--retain-days N] [--duration S] [--quiet]
 telemetry-log replay capture.bin --out DIR [--rotate-size SIZE] [--parquet]
 telemetry-log summary DIR
+telemetry-log export SESSION --out DIR [--run N]
 
 A session folder is a series of parts (docs/HOST.md); the clock and the port are injectable
 (``main(argv, clock=..., opener=...)``) so that a day of recording runs in minutes on virtual time.
@@ -178,7 +179,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="delete closed parts older than N days (default 0: keep everything)")
     p.add_argument("--duration", type=_positive_float, help="stop after S seconds")
     p.add_argument("--quiet", action="store_true", help="no live status line on stderr")
-    sub = p.add_subparsers(dest="command", metavar="{replay,summary}")
+    sub = p.add_subparsers(dest="command", metavar="{replay,summary,export}")
     r = sub.add_parser("replay", help="decode a capture.bin offline into a session folder")
     r.add_argument("capture", type=Path, help="capture file (exact bytes from the link)")
     r.add_argument("--out", type=Path, required=True, help="session folder to write")
@@ -187,6 +188,12 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--parquet", action="store_true", help="also write the parts as Parquet")
     s = sub.add_parser("summary", help="print a session folder's statistics")
     s.add_argument("session", type=Path, help="session folder")
+    e = sub.add_parser("export", help="write a session's raw array frames as a recording that "
+                       "shearer-ins navigate reads (meta.json, unitK.csv, odometer.csv, gaps.csv)")
+    e.add_argument("session", type=Path, help="session folder")
+    e.add_argument("--out", type=Path, required=True, help="recording folder to write")
+    e.add_argument("--run", type=int, default=1, metavar="N",
+                   help="which service run of the session (1, 2, … after restarts; default 1)")
     return p
 
 
@@ -509,6 +516,18 @@ class UsageError(Exception):
     """Printed as one line, exit 2."""
 
 
+def export(args: argparse.Namespace) -> int:
+    from host.export import ExportUsageError, export
+
+    try:
+        r = export(args.session, args.out, args.run, say=_say)
+    except ExportUsageError as exc:
+        raise UsageError(str(exc)) from None
+    _say(f"run {r['run']} of {r['runs']}: {r['rows']} rows of {r['frames']} raw array frames at "
+         f"{r['rate_hz']:g} Hz, {r['gaps']} gaps → {args.out}")
+    return EXIT_OK
+
+
 def main(
     argv: list[str] | None = None,
     *,
@@ -532,6 +551,8 @@ def main(
             rc = replay(args)
         elif args.command == "summary":
             rc = summary(args)
+        elif args.command == "export":
+            rc = export(args)
         else:
             rc = record(args, clock, opener)
         sys.stdout.flush()  # here, where a closed pipe can still be told apart

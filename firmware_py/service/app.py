@@ -382,8 +382,11 @@ class Service:
         needs to rebuild the raw array frames' samples and re-navigate them) as ``config``
         events, once, after the units started (their drivers know the scale factors)."""
         scales = getattr(self.array, "scale_factors", None)
+        odometer = self.odometer is not None or (
+            self.aiding is not None and self.config.odometer.source != "none")
         doc = self.config.session_document(
-            scales() if scales is not None else [None] * len(self.names), self._raw_every)
+            scales() if scales is not None else [None] * len(self.names), self._raw_every,
+            odometer)
         for ev in session_config_events(self._seq["event"], self._t_ms(self.clock.monotonic_ns()),
                                         doc):
             self._next_seq("event")

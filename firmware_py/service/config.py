@@ -286,13 +286,15 @@ class Config:
         )
 
 
-    def session_document(self, scale_factors: Sequence[Any], raw_every: int) -> dict[str, Any]:
+    def session_document(self, scale_factors: Sequence[Any], raw_every: int,
+                         odometer_read: bool) -> dict[str, Any]:
         """The session's configuration document (docs/PROTOCOL.md §4.3.1), sent once at
         start-up in ``config`` events: what the host needs to rebuild the raw array frames'
         samples bit for bit (each unit's scale factors and calibration correction, the
         odometer's metres per count) and to navigate them as the service does (rates, start
         point and heading, mounting, alignment, aiding). ``scale_factors``: per unit the
         driver's (gyro, accel) per-axis LSB → SI factors, or None (its bus never opened).
+        ``odometer_read``: the service reads an odometer (its count is in the raw frames).
         Floats go as JSON numbers, which round-trip float64 exactly."""
         cal = self.calibration.data
         by = cal.by_name() if cal is not None else {}
@@ -324,7 +326,8 @@ class Config:
             "integrity": self.integrity.enabled,
             "calibration_file": self.calibration.file,
             "odometer": {"source": o.source, "m_per_count": o.m_per_count,
-                         "direction": o.direction, "lever_arm_m": list(o.lever_arm_m)},
+                         "direction": o.direction, "lever_arm_m": list(o.lever_arm_m),
+                         "in_raw_frames": odometer_read},
             "aiding": {
                 "kinds": list(a.kinds), "filter_rate_hz": a.filter_rate_hz,
                 "nhc_sd_mps": a.nhc_sd_mps, "odometer_sd_mps": a.odometer_sd_mps,
