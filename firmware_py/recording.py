@@ -395,7 +395,7 @@ def read(directory: str | Path) -> Recording:
                 "unit1.csv", i + 3,
                 f"t_s {float(t_s[i + 1])!r} follows {float(t_s[i])!r}: a gap of "
                 f"{float(dt[i]):.6g} s (about {round(float(dt[i]) * rate) - 1} samples missing"
-                f"{f', and {gap.size - 1} more gaps' if gap.size > 1 else ''}); the samples "
+                f"{f'; {gap.size - 1} more gap(s) after it' if gap.size > 1 else ''}); the samples "
                 "must follow each other at rate_hz (an export's gaps.csv lists its gaps)",
             )
 
