@@ -51,11 +51,12 @@ EXIT_INTERRUPTED = 130
 EPILOG = """\
 exit codes:
   0    ok (a recording stopped by Ctrl-C, SIGTERM or --duration; a replay, even of a damaged
-       capture; a summary)
+       capture; a summary; an export, even with gaps: they are in its gaps.csv)
   1    runtime error: port missing, busy or not a serial port; output folder not writable,
        already holding a session (without --append) or recorded by another logger; disk full
-       while recording (everything flushed is kept); capture or session folder unreadable
-  2    usage error (also --parquet without the parquet extra, pyarrow)
+       while recording (everything flushed is kept); capture or session folder unreadable;
+       export: no raw array frames, a run without its configuration, --out holding a recording
+  2    usage error (also --parquet without the parquet extra, pyarrow; export --run too large)
   130  interrupted during start-up, before recording began
 
 An unplugged adapter is not an error: the logger reports it, keeps its files, retries with
