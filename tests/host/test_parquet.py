@@ -25,7 +25,7 @@ from host.session import (
     iter_csv_chunks,
     list_parts,
 )
-from protocol import Event, Pose, Raw, Status, encode
+from protocol import Event, Pose, Raw, RawArray, Status, encode
 from tests.host.logger_harness import jsonl
 
 T0 = 1797552000.0  # 2026-12-18T00:00Z: a half-hour boundary in every zone in use
@@ -52,6 +52,9 @@ def session(tmp_path_factory):
                                         math.inf if k == 20 else 0.9, 1, 0)))  # fmt: skip
         if k % 30 == 0:
             frames.append(encode(Raw(k // 30, 100 * k, k % 4, (0.1, 0, 0), (0, 0, 9.8), 30.0)))
+        if k % 20 == 0:  # three units, one of them missing now and then
+            frames.append(encode(RawArray(k // 20, 100 * k, 0b111 if k % 60 else 0b101, -k,
+                                          tuple(range(-9, 9)))))
         w.ingest(b"".join(frames), clock.time())
         w.tick()
         clock.advance(6.0)  # 900 frames over 90 min: three parts
@@ -76,7 +79,7 @@ def test_parts_have_parquet_with_units_and_schema_version(session):
     parts = list_parts(session)
     assert len(parts) == 3
     for p in parts:
-        for name in ("pose", "status", "events", "raw"):
+        for name in ("pose", "status", "events", "raw", "raw_array"):
             assert (p.path / f"{name}.parquet").exists(), (p.name, name)
         schema = pq.read_schema(p.path / "pose.parquet")
         meta = {k.decode(): v.decode() for k, v in schema.metadata.items()}
@@ -92,7 +95,7 @@ def test_parts_have_parquet_with_units_and_schema_version(session):
 
 def test_pose_and_raw_parquet_equal_the_csv_rows_with_pyarrow(session):
     for p in list_parts(session):
-        for name in ("pose", "raw"):
+        for name in ("pose", "raw", "raw_array"):
             csv = _csv_rows(p.path / f"{name}.csv")
             table = pq.read_table(p.path / f"{name}.parquet")
             assert table.column_names == list(csv)
