@@ -5,7 +5,10 @@ fuses the units, aligns over the first ``--align-s`` seconds (the machine must s
 aided filter (``nav.aided``) and writes ``trajectory.csv``: ``t_s, heading_deg, pitch_deg,
 roll_deg, v_e, v_n, v_u, d_e, d_n, d_u`` then the filter's 1σ ``sd_d_e, sd_d_n, sd_d_u,
 sd_v_e, sd_v_n, sd_v_u, sd_heading_deg``, and ``chainage_m`` (the odometer's, scale-corrected),
-one row per filter interval.
+one row per filter interval. It starts up as the service does (levelling over the first
+``--align-s`` seconds' samples, the filter from the next), and options not given come from the
+recording's ``meta.json`` ``navigate`` key (the service's own settings, written by
+``telemetry-log export``) or else ``DEFAULTS``.
 
 Exit codes: 0 ok; 1 runtime error (unreadable files, output not writable); 2 usage error (bad
 option, a recording that breaks the format, aiding that the recording cannot support).
