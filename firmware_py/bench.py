@@ -385,12 +385,14 @@ def _split_cpus(logger_pid: int) -> set[int] | None:
 def run_once(inputs: BenchInputs, chip: str, *, out_dir: Path, realtime: bool, align_s: float,
              baud: int, calibrate: bool = False, faults: Sequence[Any] = (),
              progress: Callable[[float], None] | None = None, aiding: Sequence[str] = (),
-             errors: str = DEFAULT_ERRORS, seed: int = 0) -> BenchRun:
+             errors: str = DEFAULT_ERRORS, seed: int = 0,
+             odometer_faults: Sequence[Any] = ()) -> BenchRun:
     """Service + fakes + pty + telemetry-log for one scenario run. Raises BenchError.
 
     With ``aiding`` the haulage encoder is emulated: ``hal.fakes.encoder.FakeEncoder`` drives
     gpiozero ``MockFactory`` pins, edge by edge, from the simulator's odometer model as virtual
-    time passes, and the service reads them through the configured ``hal.odometer`` encoder."""
+    time passes, and the service reads them through the configured ``hal.odometer`` encoder;
+    ``odometer_faults`` (parsed ``--fault odometer:...``) act on that encoder."""
     from firmware_py.service.app import Service, serve
     from firmware_py.service.config import load_config_text
     from firmware_py.service.errors import ServiceError, StartupError
@@ -438,7 +440,8 @@ def run_once(inputs: BenchInputs, chip: str, *, out_dir: Path, realtime: bool, a
             pins = MockFactory()
             odometer = config.open_odometer(pin_factory=pins, clock=clock)
             encoder = FakeEncoder(pins, *ENCODER_PINS, inputs.truth.t_s, reads,
-                                  model.m_per_count)
+                                  model.m_per_count,
+                                  faults=[f.encoder_fault() for f in odometer_faults])
         service = Service(config, factory=factory, clock=clock, writer=writer,
                           build_array=build, odometer=odometer)
         t0_s = t0_ns / 1e9
@@ -503,10 +506,32 @@ def run_once(inputs: BenchInputs, chip: str, *, out_dir: Path, realtime: bool, a
     res.series["t_s"] = pose["t_s"]
     if aiding:
         res.aided = aided_report(res.series, pose)
+        for col in ("sd_h_m", "sd_u_m", "sd_heading_deg"):
+            res.series[col] = np.asarray(pose[col], dtype=float)
     res.differential = evaluate.summarize([res.series])
     res.events = _device_events(out_dir)
     res.rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     return res
+
+
+def outage_figures(series: dict[str, np.ndarray], fault: dict[str, Any], end_s: float
+                   ) -> dict[str, Any]:
+    """For a detected odometer fault: the recorded horizontal 1σ when it was excluded and its
+    largest value until readmission (or the run's end), and the largest horizontal error / σ
+    over that outage (from what telemetry-log recorded)."""
+    if not fault["detected"]:
+        return {}
+    t = series["t_s"]
+    t_out = fault["t_excluded_s"]
+    t_in = fault["t_readmitted_s"] if fault["recovered"] else end_s
+    sel = (t >= t_out) & (t <= t_in)
+    if not sel.any():
+        return {}
+    err = np.hypot(series["disp_e"], series["disp_n"])[sel]
+    sd = series["sd_h_m"][sel]
+    return {"sd_h_at_exclusion_m": float(sd[0]), "sd_h_max_out_m": float(sd.max()),
+            "err_h_max_out_m": float(err.max()), "max_ratio_out": float(np.max(err / sd)),
+            "out_s": float(t_in - t_out)}
 
 
 def aided_report(series: dict[str, np.ndarray], pose: dict[str, np.ndarray]) -> dict[str, Any]:
@@ -607,7 +632,7 @@ def _device_events(session_dir: Path) -> list[tuple[float, str, int, str]]:
 def bench(args: argparse.Namespace, faults: Sequence[Any] = ()) -> dict[str, Any]:
     """Run the bench as ``args`` says (``faults``: parsed ``--fault`` specs); the ``--json``
     object. Raises BenchError."""
-    from firmware_py.integrity.faults import fault_report
+    from firmware_py.integrity.faults import OdometerFaultSpec, fault_report, odometer_fault_report
 
     say = (lambda msg: None) if args.quiet else (lambda msg: print(msg, file=sys.stderr))
     from firmware_py.sim.cli import parse_misalign
@@ -616,10 +641,15 @@ def bench(args: argparse.Namespace, faults: Sequence[Any] = ()) -> dict[str, Any
     from firmware_py.nav.aided import parse_kinds
 
     aiding = tuple(sorted(parse_kinds(getattr(args, "aiding", "none"))))
+    odo_faults = [f for f in faults if isinstance(f, OdometerFaultSpec)]
+    faults = [f for f in faults if not isinstance(f, OdometerFaultSpec)]
+    if odo_faults and not aiding:
+        raise BenchUsageError(f"--fault {odo_faults[0].spec!r}: the encoder is emulated only "
+                              "with --aiding (e.g. zupt,nhc,odometer)")
     inputs = make_inputs(args.scenario, args.errors, args.seed, align_s=args.align_s,
                          duration_s=args.duration, misalign=misalign)
     total = inputs.end_s
-    for f in faults:
+    for f in [*faults, *odo_faults]:
         if f.start_s >= total:
             raise BenchUsageError(
                 f"--fault {f.spec!r} starts at {f.start_s:g} s, at or after the end of the run "
@@ -639,11 +669,13 @@ def bench(args: argparse.Namespace, faults: Sequence[Any] = ()) -> dict[str, Any
         out = tmp
     try:
         aided_kw = {"aiding": aiding, "errors": args.errors, "seed": args.seed}
-        run = run_once(inputs, args.chip, out_dir=out / "session" if faults else out,
+        any_fault = bool(faults or odo_faults)
+        run = run_once(inputs, args.chip, out_dir=out / "session" if any_fault else out,
                        realtime=args.realtime, align_s=args.align_s, baud=args.baud,
-                       calibrate=args.calibrate, faults=faults, progress=progress, **aided_kw)
+                       calibrate=args.calibrate, faults=faults, progress=progress,
+                       odometer_faults=odo_faults, **aided_kw)
         baseline = None
-        if faults:
+        if any_fault:
             say("bench: the same run without the faults, for comparison")
             baseline = run_once(inputs, args.chip, out_dir=out / "no-fault",
                                 realtime=args.realtime, align_s=args.align_s, baud=args.baud,
@@ -695,6 +727,11 @@ def bench(args: argparse.Namespace, faults: Sequence[Any] = ()) -> dict[str, Any
         result["misalign"] = list(args.misalign)
     if faults:
         result["faults"] = fault_report(faults, run.events, RATE_HZ, total)
+    if odo_faults:
+        result["odometer_faults"] = [
+            {**f, **outage_figures(run.series, f, total)}
+            for f in odometer_fault_report(odo_faults, run.events, RATE_HZ, total)]
+    if faults or odo_faults:
         assert baseline is not None
         result["solutions_without_faults"] = {"differential": baseline.differential}
     return result
@@ -769,6 +806,21 @@ def format_report(r: dict[str, Any]) -> str:
                        f"{f['unit_excluded']} excluded")
             lines.append(f"  {f['spec']:24s} {det}"
                          + (", recovered" if f["recovered"] else ""))
+    if r.get("odometer_faults"):
+        lines += ["", "odometer faults:"]
+        for f in r["odometer_faults"]:
+            if not f["detected"]:
+                det = "NOT detected"
+            else:
+                det = f"detected after {f['detection_delay_s']:.1f} s ({f['reason']}), excluded"
+            if f["recovered"]:
+                det += ", readmitted" + (f" {f['recovered_after_end_s']:.1f} s after its end"
+                                         if f["recovered_after_end_s"] is not None else "")
+            if "sd_h_max_out_m" in f:
+                det += (f"; out {f['out_s']:.0f} s: horizontal 1σ {f['sd_h_at_exclusion_m']:.3f}"
+                        f" → {f['sd_h_max_out_m']:.3f} m, max error {f['err_h_max_out_m']:.3f} m"
+                        f" = {f['max_ratio_out']:.2f}σ")
+            lines.append(f"  {f['spec']:24s} {det}")
     if r.get("session_dir"):
         lines += ["", f"session files: {r['session_dir']}"]
     return "\n".join(lines)

@@ -64,7 +64,7 @@ EVENT_KINDS = (
     "face-end-fix", "odometer-fault", "odometer-recovered",
 )
 # Event.code of an odometer-fault (why it was excluded) and of an odometer-recovered.
-ODOMETER_FAULT_REASONS = ("no-counts", "counts-standing", "jump")
+ODOMETER_FAULT_REASONS = ("no-counts", "counts-standing", "jump", "slip")
 ODOMETER_RECOVERED_REASONS = ("probation",)
 F16_MAX = 65504.0  # largest finite IEEE binary16; a larger sd is sent as +inf
 

@@ -23,6 +23,11 @@ noise-burst     extra white noise, σ per axis                ``dps``/``rps`` gy
 ==============  ===========================================  ==================================
 
 A value without a unit takes the kind's default unit (dps for gyro kinds, mg for accel-step).
+
+The haulage odometer (the emulated encoder, ``hal.fakes.encoder.faulted_distance``) takes
+``odometer:KIND[=VALUE]@START[-END]``: ``stuck`` (the count freezes; from END it counts on),
+``dead`` (no more edges), ``slip=P%`` (each increment short by P %, default 5 %), ``jump=Xm``
+(X metres added at START, default 0.5 m).
 """
 
 from __future__ import annotations
@@ -32,7 +37,9 @@ import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-GRAMMAR = "UNIT:KIND[=VALUE[UNIT]]@START[-END], e.g. 3:stuck@8, 2:dead@5-9, 4:bias-step=0.5dps@6"
+GRAMMAR = ("UNIT:KIND[=VALUE[UNIT]]@START[-END] or odometer:KIND[=VALUE]@START[-END], e.g. "
+           "3:stuck@8, 2:dead@5-9, 4:bias-step=0.5dps@6, odometer:slip=5%@60-90")
+ODOMETER_KINDS = ("stuck", "dead", "slip", "jump")
 
 _G0 = 9.80665
 _DEG = math.pi / 180.0
@@ -97,15 +104,34 @@ class FaultSpec:
         return self.unit - 1
 
 
+@dataclass(frozen=True)
+class OdometerFaultSpec:
+    """One parsed ``--fault odometer:...``: ``value`` the slip's fraction or the jump's metres."""
+
+    spec: str
+    kind: str
+    start_s: float
+    end_s: float | None
+    value: float | None
+
+    def encoder_fault(self) -> tuple[str, float, float | None, float | None]:
+        """As ``hal.fakes.encoder.faulted_distance`` takes it."""
+        return (self.kind, self.start_s, self.end_s, self.value)
+
+
 def _bad(text: str, what: str) -> ValueError:
     return ValueError(f"fault spec {text!r}: {what}; expected {GRAMMAR}")
 
 
-def parse_fault_spec(text: str, *, n_units: int | None = None) -> FaultSpec:
-    """Parse ``UNIT:KIND[=VALUE[UNIT]]@START[-END]``. Raises ``ValueError`` (one line naming the
-    wrong part and the grammar). ``n_units`` bounds the unit number when given."""
+def parse_fault_spec(text: str, *, n_units: int | None = None
+                     ) -> FaultSpec | OdometerFaultSpec:
+    """Parse ``UNIT:KIND[=VALUE[UNIT]]@START[-END]`` (or ``odometer:...``). Raises
+    ``ValueError`` (one line naming the wrong part and the grammar). ``n_units`` bounds the unit
+    number when given."""
     raw = text
     text = text.strip()
+    if text.lower().startswith("odometer:"):
+        return _parse_odometer(raw, text)
     m = _RE.match(text)
     if not m:
         if ":" not in text:
@@ -137,6 +163,43 @@ def parse_fault_spec(text: str, *, n_units: int | None = None) -> FaultSpec:
     if takes_value:
         value, sensor = _value(raw, kind, fake_kind, value_s if value_s is not None else default)
     return FaultSpec(text, unit, kind, start, end, value, sensor)
+
+
+def _parse_odometer(raw: str, text: str) -> OdometerFaultSpec:
+    m = _RE.match(text)
+    if not m:
+        raise _bad(raw, "missing '@START'" if "@" not in text else "malformed")
+    kind, value_s, start_s, end_s = (m.group(g) for g in ("kind", "value", "start", "end"))
+    kind = kind.strip().lower()
+    if kind not in ODOMETER_KINDS:
+        raise _bad(raw, f"unknown odometer kind {kind!r} (kinds: {', '.join(ODOMETER_KINDS)})")
+    start = _seconds(raw, "start", start_s)
+    end = _seconds(raw, "end", end_s) if end_s is not None else None
+    if end is not None and end <= start:
+        raise _bad(raw, f"end {end:g} s is not after start {start:g} s")
+    value: float | None = None
+    if kind in ("stuck", "dead"):
+        if value_s is not None:
+            raise _bad(raw, f"odometer kind {kind!r} takes no value")
+    elif kind == "slip":
+        v = (value_s if value_s is not None else "5%").strip()
+        if not v.endswith("%"):
+            raise _bad(raw, f"slip value {v!r} must be a percentage, e.g. 5%")
+        try:
+            value = float(v[:-1]) / 100.0
+        except ValueError:
+            raise _bad(raw, f"slip value {v!r} is not a number of percent") from None
+        if not 0.0 < value <= 1.0:
+            raise _bad(raw, f"slip value {v!r} must be in (0, 100] %")
+    else:
+        v = (value_s if value_s is not None else "0.5m").strip()
+        try:
+            value = float(v.removesuffix("m"))
+        except ValueError:
+            raise _bad(raw, f"jump value {v!r} is not a number of metres") from None
+        if not math.isfinite(value) or value == 0.0:
+            raise _bad(raw, f"jump value {v!r} must be finite and not 0")
+    return OdometerFaultSpec(text, kind, start, end, value)
 
 
 def _seconds(raw: str, name: str, s: str) -> float:
@@ -176,7 +239,8 @@ def _value(raw: str, kind: str, fake_kind: str, s: str | None) -> tuple[float, s
     return number * factor, sensor
 
 
-def parse_fault_specs(texts: Sequence[str], *, n_units: int | None = None) -> list[FaultSpec]:
+def parse_fault_specs(texts: Sequence[str], *, n_units: int | None = None
+                      ) -> list[FaultSpec | OdometerFaultSpec]:
     return [parse_fault_spec(t, n_units=n_units) for t in texts]
 
 
@@ -228,5 +292,47 @@ def fault_report(
             "detection_delay_cycles": delay,
             "unit_excluded": excluded,
             "recovered": recovered,
+        })
+    return out
+
+
+def odometer_fault_report(
+    specs: Sequence[OdometerFaultSpec],
+    events: Sequence[tuple[float, str, int, str]],
+    rate_hz: float,
+    run_end_s: float,
+    *,
+    grace_s: float = 1.0,
+) -> list[dict[str, object]]:
+    """Per odometer fault: ``{"spec", "kind", "detected", "detection_delay_s", "reason",
+    "recovered", "recovered_after_end_s", "t_excluded_s", "t_readmitted_s"}`` from the ``odometer-fault`` / ``odometer-recovered``
+    events (``(t_s, kind, unit, text)``; the reason is the text's word after the colon). A fault
+    counts as detected by the first ``odometer-fault`` in ``[start_s, (end_s or run_end_s) +
+    grace_s]``; recovered by an ``odometer-recovered`` after that, its delay counted from
+    ``end_s``."""
+    out: list[dict[str, object]] = []
+    half = 0.5 / rate_hz
+    for sp in specs:
+        stop = (sp.end_s if sp.end_s is not None else run_end_s) + grace_s
+        hits = [e for e in events if e[1] == "odometer-fault" and sp.start_s - half <= e[0] <= stop]
+        hit = hits[0] if hits else None
+        back = None
+        if hit is not None:
+            backs = [e for e in events if e[1] == "odometer-recovered" and e[0] > hit[0]]
+            back = backs[0] if backs else None
+        reason = None
+        if hit is not None:
+            reason = hit[3].split(":", 1)[1].split(";")[0].strip() if ":" in hit[3] else hit[3]
+        out.append({
+            "spec": sp.spec,
+            "kind": sp.kind,
+            "detected": hit is not None,
+            "detection_delay_s": None if hit is None else max(0.0, hit[0] - sp.start_s),
+            "reason": reason,
+            "recovered": back is not None,
+            "recovered_after_end_s": (None if back is None or sp.end_s is None
+                                      else back[0] - sp.end_s),
+            "t_excluded_s": None if hit is None else hit[0],
+            "t_readmitted_s": None if back is None else back[0],
         })
     return out

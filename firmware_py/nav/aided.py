@@ -42,6 +42,11 @@ ACT_NHC = 2
 ACT_ODOMETER = 4
 ACT_FIX = 8
 
+# ``Navigator.odometer_reason``: why the odometer was last excluded (0: never). The names are
+# the wire's (``protocol.ODOMETER_FAULT_REASONS``).
+ODOMETER_REASONS = ("", "no-counts", "counts-standing", "jump", "slip")
+_NO_COUNTS, _COUNTS_STANDING, _JUMP, _SLIP = 1, 2, 3, 4
+
 
 @dataclass(frozen=True)
 class AidingConfig:
@@ -63,6 +68,17 @@ class AidingConfig:
     web_enu_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     fix_window_m: float = 20.0
     fix_after_s: float = 2.0
+    # Odometer health (``Navigator._odometer_health``): exclusion after this long of gated
+    # speed innovations, at once for one beyond the jump quantile, or for a windowed mean
+    # innovation beyond the slip quantile; readmission after a clean probation.
+    odometer_fault_s: float = 1.0
+    odometer_jump_prob: float = 1e-9
+    odometer_slip_window_s: float = 20.0
+    odometer_slip_prob: float = 1e-6
+    odometer_probation_s: float = 10.0
+    # The odometer's resolution: an interval without counts says only |speed| < one count per
+    # interval (variance (count/interval)²/3), far less noisy than a counted speed.
+    odometer_count_m: float = 0.001
 
     def __post_init__(self) -> None:
         unknown = set(self.kinds) - set(aiding.AIDING_KINDS)
@@ -72,10 +88,16 @@ class AidingConfig:
                 f"(choose from {', '.join(aiding.AIDING_KINDS)} or none)"
             )
         for name in ("filter_rate_hz", "zupt_sd_mps", "nhc_sd_mps", "odometer_sd_mps",
-                     "still_window_s", "fix_window_m", "still_gyro_rps", "still_accel_mps2"):
+                     "still_window_s", "fix_window_m", "still_gyro_rps", "still_accel_mps2",
+                     "odometer_fault_s", "odometer_slip_window_s", "odometer_probation_s",
+                     "odometer_count_m"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise NavInputError(f"aiding {name}: {v!r}, must be > 0")
+        for name in ("odometer_jump_prob", "odometer_slip_prob"):
+            v = getattr(self, name)
+            if not 0.0 < v < 1.0:
+                raise NavInputError(f"aiding {name}: {v!r}, must be in (0, 1)")
         if "fixes" in self.kinds and not self.face_ends:
             raise NavInputError("aiding fixes: no face ends configured")
 
@@ -192,6 +214,7 @@ class Navigator:
             {k: np.zeros(self.r, dtype=int) for k in kinds},
             {k: np.zeros(self.r, dtype=int) for k in kinds},
         )
+        self._odometer_health_init()
         self._arrays_from_states()
 
     # -- nominal state as arrays ---------------------------------------------------------
@@ -249,16 +272,26 @@ class Navigator:
         phi, qd = eskf.transition(c_bn, f_n, self.v, self.lat, self.h, self.epoch_s, self.params)
         self.cov = eskf.propagate(self.cov, phi, qd)
 
-        # Stand-still: the odometer and the inertial test together.
+        lever = np.asarray(cfg.lever_arm_m, dtype=float)
+        # The contact point's forward speed at every sample of the interval (trapezoid mean).
+        c_all = att.dcm_from_quat_array(hist.q.reshape(-1, 4)).reshape(r, c + 1, 3, 3)
+        lever_rate = np.cross(omega_nb0, lever)[:, 1]
+        v_fwd = np.einsum("rkj,rkj->rk", c_all[:, :, :, 1], hist.v_enu) + lever_rate[:, None]
+        v_fwd_mean = 0.5 * (v_fwd[:, 0] + v_fwd[:, -1] + 2.0 * v_fwd[:, 1:-1].sum(1)) / c
+        v_fwd_end = v_fwd[:, -1]
+
+        # Stand-still: the odometer and the inertial test together, and only from an
+        # odometer that is admitted and consistent with the filter this interval.
         acted = np.zeros(r, dtype=int)
+        odo_trusted = np.zeros(r, dtype=bool)
         if odometer_m is not None and self._odo_last is not None:
             odo = np.asarray(odometer_m, dtype=float)
             step = odo - self._odo_last
             self._odo_last = odo
             self._still_epochs = np.where(step == 0.0, self._still_epochs + 1, 0)
-            standing = (self._still_epochs >= self._window_epochs) & self._inertially_still(
-                g, a, f_mean, w_mean
-            )
+            still = self._inertially_still(g, a, f_mean, w_mean)
+            odo_trusted = self._odometer_health(step, v_fwd_mean, w_raw, still & (self._ref_n > 0))
+            standing = (self._still_epochs >= self._window_epochs) & still & odo_trusted
         else:
             step = None
             standing = np.zeros(r, dtype=bool)
@@ -271,13 +304,6 @@ class Navigator:
         self._fixed &= standing
 
         # Each measurement is predicted from the nominal state as the previous ones left it.
-        lever = np.asarray(cfg.lever_arm_m, dtype=float)
-        # The contact point's forward speed at every sample of the interval (trapezoid mean).
-        c_all = att.dcm_from_quat_array(hist.q.reshape(-1, 4)).reshape(r, c + 1, 3, 3)
-        lever_rate = np.cross(omega_nb0, lever)[:, 1]
-        v_fwd = np.einsum("rkj,rkj->rk", c_all[:, :, :, 1], hist.v_enu) + lever_rate[:, None]
-        v_fwd_mean = 0.5 * (v_fwd[:, 0] + v_fwd[:, -1] + 2.0 * v_fwd[:, 1:-1].sum(1)) / c
-        v_fwd_end = v_fwd[:, -1]
         moving = ~standing if "zupt" in cfg.kinds else np.ones(r, dtype=bool)
         if "zupt" in cfg.kinds and standing.any():
             c_bn, w_b, _ = self._body_rates(w_raw)
@@ -299,8 +325,11 @@ class Navigator:
             v_mean = v_fwd_mean + (v_p[:, 1] - v_fwd_end)
             m = aiding.odometer_speed(v_mean, h_p[:, 1], step / self.epoch_s, self.scale,
                                       cfg.odometer_sd_mps, self._v_lin)
-            acted |= ACT_ODOMETER * self._apply("odometer", m.z, m.h, m.var, moving)
+            # An interval without counts is a stand (the ZUPT's) or a fault, never a speed.
+            acted |= ACT_ODOMETER * self._apply("odometer", m.z, m.h, m.var,
+                                                moving & self.odometer_ok & (step != 0.0))
         if step is not None:
+            step = self._odometer_step(step, odo_trusted, w_raw, v_fwd_mean, v_fwd_end)
             # Smoothed drive speed (time constant ``_SPEED_TAU_S``) for a later Jacobian. It
             # takes each step one interval late: a reading's noise enters two consecutive
             # steps (with opposite signs), so the newest step is correlated with the next
@@ -343,6 +372,131 @@ class Navigator:
         ) / (1.0 + 1.0 / n)
         t_in = aiding.standstill_statistic(g, a, self._gyro_sd, self._accel_sd)
         return np.where(self._ref_n > 0, t_ref < self._ref_threshold, t_in < self._still_threshold)
+
+    # -- odometer health ----------------------------------------------------------------
+    def _odometer_health_init(self) -> None:
+        cfg, r = self.config, self.r
+        self.odometer_ok = np.ones(r, dtype=bool)  # admitted to aiding
+        self.odometer_changed = np.zeros(r, dtype=bool)  # excluded or readmitted this interval
+        self.odometer_reason = np.zeros(r, dtype=int)  # ODOMETER_REASONS index of the last fault
+        self.odometer_nis = np.full(r, np.nan)  # this interval's speed NIS, applied or not
+        self.odometer_exclusions = np.zeros(r, dtype=int)
+        self._gate1 = eskf.gate_threshold(self.params.gate_prob, 1)
+        self._jump_threshold = chi2_isf(cfg.odometer_jump_prob, 1)
+        self._slip_threshold = chi2_isf(cfg.odometer_slip_prob, 1)
+        self._fault_epochs = max(1, round(cfg.odometer_fault_s / self.epoch_s))
+        self._probation_epochs = max(1, round(cfg.odometer_probation_s / self.epoch_s))
+        w = max(2, round(cfg.odometer_slip_window_s / self.epoch_s))
+        self._nu = np.zeros((r, w))  # the latest normalised innovations of an admitted odometer
+        self._nu_n = np.zeros(r, dtype=int)
+        self._s_hist = np.zeros((r, w))  # the scale estimate and its variance, same window
+        self._s_var_hist = np.zeros((r, w))
+        self._bad_n = np.zeros(r, dtype=int)  # consecutive gated innovations
+        self._bad_reason = np.zeros(r, dtype=int)  # what the first of them looked like
+        self._clean_n = np.zeros(r, dtype=int)  # probation: clean intervals with counts
+        self._scale_var0 = self.cov[:, eskf.SCALE, eskf.SCALE].copy()
+
+    def _odometer_health(
+        self, step: np.ndarray, v_fwd_mean: np.ndarray, w_raw: np.ndarray, held: np.ndarray
+    ) -> np.ndarray:
+        """Test the odometer's speed against the filter's prediction, before any update, and
+        exclude or readmit it; returns (R,) whether this interval's reading may be used
+        (admitted and not failing now). ``held``: the machine stands by the inertial test
+        against an established stand's reference.
+
+        The statistic is the speed innovation's NIS ``ν² = z²/(H P Hᵀ + R)`` (χ²(1) for a
+        good odometer); for an interval without counts R is the resolution's,
+        ``(odometer_count_m / interval)² / 3``. An admitted odometer is excluded when (a) ``odometer_fault_s`` of
+        consecutive intervals fail the update's own gate (probability ``gate_prob`` each):
+        no counts while the filter's speed is far from zero (stuck or dead: this also keeps
+        such an interval from counting as a stand, so no ZUPT), counts while the machine
+        stands, or a sustained bias; (b) one NIS beyond the χ²(1) quantile of
+        ``odometer_jump_prob`` with counts (a jump); (c) the mean of the last
+        ``odometer_slip_window_s`` of normalised innovations beyond its χ²(1) quantile of
+        ``odometer_slip_prob``, ``(Σν)²/W``, or the scale estimate running away: its change
+        over that window beyond the same quantile of what the scale's random walk and the two
+        estimates' variances allow, ``Δŝ² / (q_s W + σ²_now + σ²_then)`` (conservative: the
+        two estimates are positively correlated) — a slip the gate lets through. An excluded
+        odometer is still tested, never applied: ``odometer_probation_s`` of clean intervals
+        with counts (a stand says nothing of a stuck encoder) readmit it, with its scale's
+        variance restored to the start's (a slip may have pulled the estimate). (No mean
+        test there: unapplied innovations share the state's error and are not white.)
+        """
+        cfg = self.config
+        c_bn, _, omega_nb = self._body_rates(w_raw)
+        lever = np.asarray(cfg.lever_arm_m, dtype=float)
+        _, h_p = aiding.body_velocity(self.v, c_bn, omega_nb, lever)
+        m = aiding.odometer_speed(v_fwd_mean, h_p[:, 1], step / self.epoch_s, self.scale,
+                                  cfg.odometer_sd_mps, self._v_lin)
+        h = m.h[:, 0]
+        counts = step != 0.0
+        var = np.where(counts, m.var[0], (cfg.odometer_count_m / self.epoch_s) ** 2 / 3.0)
+        nu = m.z[:, 0] / np.sqrt(np.einsum("ri,rij,rj->r", h, self.cov, h) + var)
+        nis = nu**2
+        self.odometer_nis = nis
+        bad = nis > self._gate1
+        ok = self.odometer_ok
+
+        first = bad & (self._bad_n == 0)
+        kind = np.where(~counts, _NO_COUNTS, np.where(held, _COUNTS_STANDING, _SLIP))
+        # No counts at all in a failing run says stuck or dead, whatever its first interval.
+        self._bad_reason = np.where(first | (bad & (kind == _NO_COUNTS)), kind, self._bad_reason)
+        self._bad_n = np.where(bad, self._bad_n + 1, 0)
+
+        # The slip window: the admitted odometer's innovations while it counts.
+        add = ok & counts
+        self._nu = np.where(add[:, None], np.roll(self._nu, 1, axis=1), self._nu)
+        self._nu[add, 0] = nu[add]
+        self._nu_n = np.where(add, self._nu_n + 1, self._nu_n)
+        w = self._nu.shape[1]
+        slip = add & (self._nu_n >= w) & (self._nu.sum(1) ** 2 / w > self._slip_threshold)
+        if "odometer" in cfg.kinds:
+            s_var = self.cov[:, eskf.SCALE, eskf.SCALE]
+            ds2 = (self.scale - self._s_hist[:, -1]) ** 2
+            allow = self.params.odo_scale_rw**2 * w * self.epoch_s + s_var + self._s_var_hist[:, -1]
+            slip |= add & (self._nu_n >= w) & (ds2 > self._slip_threshold * allow)
+            self._s_hist = np.where(add[:, None], np.roll(self._s_hist, 1, axis=1), self._s_hist)
+            self._s_var_hist = np.where(add[:, None], np.roll(self._s_var_hist, 1, axis=1),
+                                        self._s_var_hist)
+            self._s_hist[add, 0] = self.scale[add]
+            self._s_var_hist[add, 0] = s_var[add]
+        jump = counts & (nis > self._jump_threshold)
+
+        out = ok & ((self._bad_n >= self._fault_epochs) | jump | slip)
+        reason = np.where(jump, _JUMP, np.where(self._bad_n >= self._fault_epochs,
+                                                self._bad_reason, _SLIP))
+        # Probation of the excluded: clean intervals with counts, reset by a failing one.
+        test = ~ok & counts & ~bad
+        self._clean_n = np.where(~ok & bad, 0, self._clean_n + test)
+        back = ~ok & (self._clean_n >= self._probation_epochs)
+        self._clean_n = np.where(out | back, 0, self._clean_n)
+
+        self.odometer_reason = np.where(out, reason, self.odometer_reason)
+        self.odometer_exclusions = self.odometer_exclusions + out
+        self.odometer_changed = out | back
+        self.odometer_ok = (ok & ~out) | back
+        if back.any():
+            self._nu_n = np.where(back, 0, self._nu_n)
+            self._bad_n = np.where(back, 0, self._bad_n)
+            add_var = np.where(back, np.maximum(self._scale_var0 - self.cov[:, eskf.SCALE,
+                                                                            eskf.SCALE], 0.0), 0.0)
+            self.cov[:, eskf.SCALE, eskf.SCALE] += add_var
+        return self.odometer_ok & ~bad
+
+    def _odometer_step(
+        self, step: np.ndarray, trusted: np.ndarray, w_raw: np.ndarray, v_fwd_mean: np.ndarray,
+        v_fwd_end: np.ndarray,
+    ) -> np.ndarray:
+        """The interval's distance for the chainage and the scale's speed: the odometer's
+        where it is trusted, else the filter's forward speed integrated (in odometer units,
+        × (1 + ŝ)), shifted by what this interval's updates did to its end."""
+        if trusted.all():
+            return step
+        c_bn, _, omega_nb = self._body_rates(w_raw)
+        v_p, _ = aiding.body_velocity(self.v, c_bn, omega_nb,
+                                      np.asarray(self.config.lever_arm_m, dtype=float))
+        v_mean = v_fwd_mean + (v_p[:, 1] - v_fwd_end)
+        return np.where(trusted, step, v_mean * self.epoch_s * (1.0 + self.scale))
 
     def _face_end_fix(self, standing: np.ndarray) -> np.ndarray:
         cfg = self.config

@@ -22,7 +22,9 @@ interval end). The cycles in between advance that state with ``strapdown.step`` 
 samples with the filter's bias estimates removed, the very integration ``epoch`` repeats, so
 the pose is continuous and moves only by the filter's correction at an interval end. Pose
 frames are version 2 (the filter's σ and what aided), status frames carry the filter's
-estimates, and each applied face-end fix sends a ``face-end-fix`` event.
+estimates, each applied face-end fix sends a ``face-end-fix`` event, and the filter's
+exclusion of a failing odometer and its readmission (``Navigator._odometer_health``) an
+``odometer-fault`` / ``odometer-recovered`` event.
 """
 
 from __future__ import annotations
@@ -60,6 +62,7 @@ from protocol import (
     encode_pose,
     face_end_fix_event,
     make_flags,
+    odometer_event,
 )
 
 log = logging.getLogger(__name__)
@@ -639,6 +642,8 @@ class Service:
                 self.zupts += 1
             if acted & ACT_FIX:
                 self._send_fix_event(now_ns)
+            if nav.odometer_changed[0]:
+                self._send_odometer_event(now_ns)
         return bool(self._acted & ACT_ZUPT)
 
     def _filter_biases(self) -> None:
@@ -657,6 +662,26 @@ class Service:
         ev = face_end_fix_event(self._next_seq("event"), self._t_ms(now_ns), end.name,
                                 nav.fix_innovation_m[0].tolist(), float(nav.chainage_m[0]))
         log.info("event face-end-fix: %s", ev.text)
+        self.writer.send(encode(ev))
+        self.events_sent += 1
+
+    def _send_odometer_event(self, now_ns: int) -> None:
+        """The filter excluded the odometer from aiding (``odometer-fault``, with why) or
+        readmitted it after its probation (``odometer-recovered``)."""
+        from firmware_py.nav.aided import ODOMETER_REASONS
+
+        nav = self.navigator
+        cfg = nav.config
+        nis = float(nav.odometer_nis[0])
+        if nav.odometer_ok[0]:
+            ev = odometer_event(self._next_seq("event"), self._t_ms(now_ns), False, "probation",
+                                f"{cfg.odometer_probation_s:g} s of consistent speed; "
+                                f"NIS {nis:.1f}")
+        else:
+            ev = odometer_event(self._next_seq("event"), self._t_ms(now_ns), True,
+                                ODOMETER_REASONS[int(nav.odometer_reason[0])],
+                                f"speed NIS {nis:.1f}; chainage from the filter's speed")
+        log.info("event %s: %s", ev.kind, ev.text)
         self.writer.send(encode(ev))
         self.events_sent += 1
 
@@ -824,7 +849,9 @@ class Service:
         nav = self.navigator
         if nav is not None:
             d["aiding"] = {"applied": {k: int(v[0]) for k, v in nav.counts.applied.items()},
-                           "gated": {k: int(v[0]) for k, v in nav.counts.gated.items()}}
+                           "gated": {k: int(v[0]) for k, v in nav.counts.gated.items()},
+                           "odometer_exclusions": int(nav.odometer_exclusions[0]),
+                           "odometer_admitted": bool(nav.odometer_ok[0])}
         return d
 
 

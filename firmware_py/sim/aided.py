@@ -22,6 +22,7 @@ from firmware_py.nav import attitude as att
 from firmware_py.sim import SimError, inverse, scenarios
 from firmware_py.sim import errors as sim_errors
 from firmware_py.sim import odometer as sim_odometer
+from hal.fakes.encoder import faulted_distance
 
 SOLUTIONS = ("original", "differential")
 # The simulated machine has no sideways or vertical motion at its reference point at all; the
@@ -74,7 +75,8 @@ class AidedResult:
     horizontal displacement error along and across the face's direction); ``sigma`` the
     filter's 1σ of the same; ``odometer_err`` (R,E) the scale-corrected odometer distance
     minus the true one (m); ``counts`` the measurements applied/gated per kind; ``scale`` (R,)
-    the final odometer-scale estimate (the truth is the model's ``scale_error``)."""
+    the final odometer-scale estimate (the truth is the model's ``scale_error``);
+    ``odometer_ok`` (R,E) whether the odometer was admitted to aiding after each interval."""
 
     scenario: str
     preset: str
@@ -87,6 +89,7 @@ class AidedResult:
     odometer_err: dict[str, np.ndarray]
     counts: dict[str, aided.Counts]
     scale: dict[str, np.ndarray]
+    odometer_ok: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -107,6 +110,7 @@ class _Job:
     odo_scale_sd: float | None
     layout: tuple | None
     true_layout: tuple | None
+    odometer_faults: tuple = ()
 
 
 def run(
@@ -128,12 +132,15 @@ def run(
     layout: tuple | None = None,
     true_layout: tuple | None = None,
     workers: int | None = None,
+    odometer_faults: tuple = (),
 ) -> AidedResult:
     """Monte Carlo of the aided solution(s). Raises ``AidedSimError`` and the scenario's,
     preset's and filter's own errors for bad input.
 
     Each seed draws the sensor errors, the odometer's, the survey's heading error and the
-    face ends' survey errors. The solutions run in parallel processes (``workers``, default
+    face ends' survey errors. ``odometer_faults``: ``(kind, start_s, end_s, value)`` applied to
+    every run's odometer as the bench's emulated encoder applies them
+    (``hal.fakes.encoder.faulted_distance``). The solutions run in parallel processes (``workers``, default
     one per solution up to the CPU count); each batches all its runs in one navigator.
     """
     if runs < 1:
@@ -146,7 +153,7 @@ def run(
     jobs = [
         _Job(scenario, preset, name, runs, seed, frozenset(kinds), odo_model, heading_sd_deg,
              align_s, fix_sd_m, nhc_sd_mps, rate_hz, static_lead_s, odo_scale_sd, layout,
-             true_layout)
+             true_layout, tuple(odometer_faults))
         for name in solutions
     ]
     n_workers = min(len(jobs), workers or os.cpu_count() or 1)
@@ -163,11 +170,12 @@ def run(
         {j.solution: p[3] for j, p in zip(jobs, parts, strict=True)},
         {j.solution: p[4] for j, p in zip(jobs, parts, strict=True)},
         {j.solution: p[5] for j, p in zip(jobs, parts, strict=True)},
+        {j.solution: p[6] for j, p in zip(jobs, parts, strict=True)},
     )
 
 
 def _solve(job: _Job) -> tuple:
-    """One solution for all runs → (t_ep, err, sigma, odometer_err, counts, scale)."""
+    """One solution for all runs → (t_ep, err, sigma, odometer_err, counts, scale, odo_ok)."""
     rate_hz = job.rate_hz
     model = sim_errors.get_preset(job.preset)
     odo_model = job.odometer
@@ -206,6 +214,7 @@ def _solve(job: _Job) -> tuple:
         zupt_sd_mps=ZUPT_SD_MPS,
         odometer_sd_mps=max(odo_sd, 1e-4),
         lever_arm_m=tuple(float(x) for x in odo_model.lever_arm_m),
+        odometer_count_m=odo_model.m_per_count,
         face_ends=_face_ends(truth, job.fix_sd_m) if "fixes" in kinds else (),
         web_enu_m=tuple(float(x) for x in truth.web_enu_m),
     )
@@ -216,7 +225,11 @@ def _solve(job: _Job) -> tuple:
     for k in range(job.runs):
         rng = np.random.default_rng(job.seed + k)
         g, a = sim_errors.apply(ideal_g, ideal_a, model, rng, rate_hz)
-        odo_runs.append(sim_odometer.measure(truth, odo_model, rng))
+        reads = sim_odometer.measure(truth, odo_model, rng)
+        if job.odometer_faults:
+            reads = np.asarray(faulted_distance(truth.t_s.tolist(), reads.tolist(),
+                                                job.odometer_faults))
+        odo_runs.append(reads)
         heading = heading0 + job.heading_sd_deg * rng.standard_normal()
         surveyed.append(ends_true + job.fix_sd_m * rng.standard_normal(ends_true.shape))
         wb, fb = fusion.fuse_array(g, a, rot.tolist(), arm.tolist(), rate_hz, units=sel)
@@ -244,6 +257,7 @@ def _solve(job: _Job) -> tuple:
     cov_d = np.empty((runs, n_ep, 2, 2))
     sig = np.empty((runs, n_ep, 9))
     ch = np.empty((runs, n_ep))
+    odo_ok = np.empty((runs, n_ep), dtype=bool)
     for e in range(n_ep):
         lo = i0 + 1 + e * c
         nav.epoch(wb[:, lo:lo + c], fb[:, lo:lo + c], odo[:, lo + c - 1])
@@ -251,11 +265,12 @@ def _solve(job: _Job) -> tuple:
         sig[:, e] = nav.sigma()[:, :9]
         cov_d[:, e] = nav.cov[:, 0:2, 0:2]
         ch[:, e] = nav.chainage_m
+        odo_ok[:, e] = nav.odometer_ok
     idx = np.arange(i0 + c, stop + 1, c)
     err, sigma = _errors(truth, idx, q, v, d, sig, cov_d)
     true_odo = sim_odometer.true_distance(truth, odo_model.lever_arm_m)
     odo_err = ch - (true_odo[idx] - true_odo[i0])[None, :]
-    return truth.t_s[idx], err, sigma, odo_err, nav.counts, nav.scale.copy()
+    return truth.t_s[idx], err, sigma, odo_err, nav.counts, nav.scale.copy(), odo_ok
 
 
 def _face_ends(truth: scenarios.Trajectory, sd_m: float) -> tuple[aided.FaceEnd, ...]:

@@ -19,7 +19,10 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
-__all__ = ["FakeEncoder", "QuadraturePins"]
+__all__ = ["ENCODER_FAULTS", "FakeEncoder", "QuadraturePins", "faulted_distance"]
+
+# Encoder faults: kind → whether it takes a value (``faulted_distance``).
+ENCODER_FAULTS = {"stuck": False, "dead": False, "slip": True, "jump": True}
 
 # Phase k → (A high, B high).
 _LEVELS = ((True, True), (False, True), (False, False), (True, False))
@@ -64,6 +67,42 @@ class QuadraturePins:
             self.edge(n > 0)
 
 
+def faulted_distance(t_s: Sequence[float], distance_m: Sequence[float],
+                     faults: Sequence[tuple[str, float, float | None, float | None]]
+                     ) -> list[float]:
+    """The distance series an encoder with ``faults`` reports, each ``(kind, start_s, end_s or
+    None, value)`` applied in turn:
+
+    - ``stuck``: the count freezes at its value before ``start_s``; from ``end_s`` it counts
+      again from there (the travel while stuck is lost);
+    - ``dead``: no edges from ``start_s`` (the count as ``stuck``; ``FakeEncoder`` also lets
+      the lines go to their pulled-up idle level);
+    - ``slip``: each increment from ``start_s`` to ``end_s`` short by the fraction ``value``;
+    - ``jump``: ``value`` metres added at ``start_s``.
+    """
+    out = [float(x) for x in distance_m]
+    for kind, t1, t2, value in faults:
+        if kind not in ENCODER_FAULTS:
+            raise ValueError(f"fake encoder: unknown fault {kind!r}")
+        i1 = bisect.bisect_left(t_s, t1)
+        i2 = len(out) if t2 is None else bisect.bisect_left(t_s, t2)
+        if i1 >= len(out):
+            continue
+        base = out[i1 - 1] if i1 > 0 else out[0]
+        lost = 0.0
+        for i in range(i1, len(out)):
+            if kind == "jump":
+                out[i] += float(value or 0.0)
+                continue
+            if i < i2:
+                if kind == "slip":
+                    lost = float(value or 0.0) * (out[i] - base)
+                else:
+                    lost = out[i] - base
+            out[i] -= lost
+    return out
+
+
 class FakeEncoder:
     """Follows ``distance_m`` (cumulative signed distance at the times ``t_s``, plain arrays).
 
@@ -71,12 +110,17 @@ class FakeEncoder:
     at or before ``t``: ``steps = direction × ⌊d / m_per_count⌋`` (the inverse of
     ``EncoderOdometer``'s mapping). ``running``: per-sample booleans for the running input on
     ``running_pin`` (driven to its active level; ``running_active_high`` as configured).
+    ``faults``: ``(kind, start_s, end_s, value)`` applied to the series (``faulted_distance``).
+    A dead encoder makes no more edges: its lines hold, which on A/B alone looks the same as a
+    stuck one (quadrature lines carry no health signal), so the HAL cannot report it; the
+    navigator's odometer test finds both.
     """
 
     def __init__(self, factory: Any, pin_a: int, pin_b: int, t_s: Sequence[float],
                  distance_m: Sequence[float], m_per_count: float, direction: int = 1,
                  running_pin: int | None = None, running: Sequence[bool] | None = None,
-                 running_active_high: bool = True) -> None:
+                 running_active_high: bool = True,
+                 faults: Sequence[tuple[str, float, float | None, float | None]] = ()) -> None:
         self.t_s = [float(x) for x in t_s]
         self.distance_m = [float(x) for x in distance_m]
         if len(self.t_s) != len(self.distance_m) or not self.t_s:
@@ -93,6 +137,8 @@ class FakeEncoder:
         if running is not None and len(running) != len(self.t_s):
             raise ValueError(f"fake encoder: {len(running)} running flags for "
                              f"{len(self.t_s)} times")
+        if faults:
+            self.distance_m = faulted_distance(self.t_s, self.distance_m, faults)
         self.m_per_count = float(m_per_count)
         self.direction = direction
         self.pins = QuadraturePins(factory, pin_a, pin_b)
