@@ -134,9 +134,16 @@ def navigate(
         rec.h_m, rec.heading_deg, rec.heading_sd_deg, params,
         sim_aided.turn_on_accel_sd(model, units), scale_sd,
     )
+    count_m = aided.AidingConfig.odometer_count_m
+    if rec.odometer_m is not None:
+        # The recording's resolution: its smallest step between distinct readings.
+        steps = np.diff(np.unique(rec.odometer_m))
+        if steps.size:
+            count_m = float(steps.min())
     cfg = aided.AidingConfig(
         kinds=kinds, nhc_sd_mps=nhc_sd, odometer_sd_mps=odometer_sd,
         lever_arm_m=tuple(float(x) for x in rec.odometer_lever_arm_m),
+        odometer_count_m=count_m,
         face_ends=rec.face_ends if "fixes" in kinds else (),
         web_enu_m=tuple(float(x) for x in rec.web_enu_m),
     )

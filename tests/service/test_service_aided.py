@@ -19,8 +19,9 @@ from firmware_py.sim import odometer as sim_odometer
 from firmware_py.sim.source import unit_source
 from hal.clock import VirtualClock
 from hal.fakes import fakes_for
+from hal.fakes.encoder import faulted_distance
 from hal.odometer import Odometer, OdometerReading
-from protocol import Pose, PoseV2, Status, aiding_acted
+from protocol import Event, Pose, PoseV2, Status, aiding_acted
 
 ALIGN_S = 10.0
 STAND_S = 14.0  # the scenario's stand before it drives off: alignment, then 4 s of ZUPTs
@@ -64,7 +65,7 @@ class SeriesOdometer:
         self.closed = True
 
 
-def _run(kinds: str):
+def _run(kinds: str, odometer_faults=()):
     inputs = bench.make_inputs("straight", "adis16448", 3, align_s=STAND_S - 1.0,
                                duration_s=MOTION_S)
     model = sim_odometer.get("default")
@@ -89,6 +90,9 @@ kinds = [{kinds}]
                                for d in inputs.unit_data), strict=True))
     factory, _ = fakes_for(cfg.unit_specs(), lambda spec: sources[spec.name], clock)
     odo_m = sim_odometer.measure(inputs.truth, model, np.random.default_rng(3))
+    if odometer_faults:
+        odo_m = np.asarray(faulted_distance(inputs.truth.t_s.tolist(), odo_m.tolist(),
+                                            odometer_faults))
     odo = SeriesOdometer(clock, t0, odo_m, bench.RATE_HZ)
     assert isinstance(odo, Odometer)
     writer = ListWriter()
@@ -220,3 +224,21 @@ def test_without_aiding_kinds_the_loop_sends_pose_v1(list_writer: ListWriter):
     poses = [m for m in msgs if isinstance(m, Pose)]
     assert len(poses) == 120 and all(type(p) is Pose for p in poses)
     assert all(m.gated is None for m in msgs if isinstance(m, Status))
+
+
+def test_a_stuck_odometer_is_excluded_and_readmitted_with_events():
+    # The machine cruises from 24 s; its odometer freezes from 25 to 28 s.
+    _inputs, _svc, msgs, summary, _odo = _run('"zupt", "nhc", "odometer"',
+                                             (("stuck", 25.0, 28.0, None),))
+    events = [m for m in msgs if isinstance(m, Event) and m.kind.startswith("odometer")]
+    assert [(e.kind, e.code) for e in events] == [("odometer-fault", "no-counts"),
+                                                   ("odometer-recovered", "probation")]
+    t_out, t_back = (e.t_ms / 1000.0 for e in events)
+    assert 25.0 < t_out <= 26.5 and 28.0 < t_back <= 28.0 + 10.0 + 1.5
+    assert summary["aiding"]["odometer_exclusions"] == 1
+    assert summary["aiding"]["odometer_admitted"] is True
+    # While it is out, no pose frame says the odometer acted, and the σ grows.
+    poses = [m for m in msgs if isinstance(m, PoseV2)]
+    out = [p for p in poses if t_out < p.t_ms / 1000.0 < t_back]
+    assert out and not any(aiding_acted(p.flags) & ACT_ODOMETER for p in out)
+    assert out[-1].sd_h_m > 2.0 * out[0].sd_h_m
