@@ -249,7 +249,7 @@ class Config:
             nhc_sd_mps=a.nhc_sd_mps,
             odometer_sd_mps=a.odometer_sd_mps,
             lever_arm_m=self.odometer.lever_arm_m,
-            odometer_count_m=self.odometer.m_per_count,
+            odometer_count_m=self.odometer.m_per_count or _NAV.odometer_count_m,
             still_window_s=a.still_window_s,
             face_ends=tuple(nav_aided.FaceEnd(e.name, e.chainage_m, e.enu_m, e.sd_m)
                             for e in a.face_ends),

@@ -233,8 +233,9 @@ def test_face_end_fix_and_odometer_events_round_trip():
     assert (go.kind, go.code, go.values) == ("odometer-fault", "no-counts", ())
     assert go.text == "odometer excluded from aiding: no-counts; IMUs see 0.3 m/s"
     assert (gr.kind, gr.code) == ("odometer-recovered", "probation")
-    with pytest.raises(EncodeError, match="reason 'slip'"):
-        odometer_event(0, 0, True, "slip")
+    assert odometer_event(0, 0, True, "slip").code == "slip"
+    with pytest.raises(EncodeError, match="reason 'wobble'"):
+        odometer_event(0, 0, True, "wobble")
     with pytest.raises(EncodeError, match="values: 16 entries"):
         encode(Event(0, 0, "config", None, "", "x", (0.0,) * 16))
 

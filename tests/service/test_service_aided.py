@@ -229,7 +229,7 @@ def test_without_aiding_kinds_the_loop_sends_pose_v1(list_writer: ListWriter):
 def test_a_stuck_odometer_is_excluded_and_readmitted_with_events():
     # The machine cruises from 24 s; its odometer freezes from 25 to 28 s.
     _inputs, _svc, msgs, summary, _odo = _run('"zupt", "nhc", "odometer"',
-                                             (("stuck", 25.0, 28.0, None),))
+                                              (("stuck", 25.0, 28.0, None),))
     events = [m for m in msgs if isinstance(m, Event) and m.kind.startswith("odometer")]
     assert [(e.kind, e.code) for e in events] == [("odometer-fault", "no-counts"),
                                                    ("odometer-recovered", "probation")]

@@ -101,7 +101,7 @@ web_enu_m = [0.0, 0.8, 0.0]
         kinds=frozenset({"zupt", "nhc", "odometer", "fixes"}),
         filter_rate_hz=5.0, nhc_sd_mps=0.03, odometer_sd_mps=0.015,
         lever_arm_m=(-0.5, 2.0, -0.8), still_window_s=1.5, fix_window_m=20.0,
-        web_enu_m=(0.0, 0.8, 0.0),
+        web_enu_m=(0.0, 0.8, 0.0), odometer_count_m=0.0025,
         face_ends=(aided.FaceEnd("maingate", 0.0, (0.0, 0.0, 0.0), 0.05),
                    aided.FaceEnd("tailgate", 250.0, (249.9, 3.1, 1.2), 0.1)),
     )
