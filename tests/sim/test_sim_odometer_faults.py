@@ -113,3 +113,22 @@ def test_reason_names_are_the_wire_names() -> None:
     from protocol import ODOMETER_FAULT_REASONS
 
     assert set(nav_aided.ODOMETER_REASONS[1:]) == set(ODOMETER_FAULT_REASONS)
+
+
+def test_counts_while_standing_are_excluded_as_such(monkeypatch) -> None:
+    # During the stand before the drive-off (the filter starts at 10 s), the drive reports
+    # 15 mm every half second: 3 cm/s that the IMUs, standing against the stand's reference,
+    # do not see.
+    reasons: list[tuple[float, str]] = []
+    orig = nav_aided.Navigator.epoch
+
+    def spy(self, g, a, o=None):
+        r = orig(self, g, a, o)
+        if self.odometer_changed[0] and not self.odometer_ok[0]:
+            reasons.append((r.t_s, nav_aided.ODOMETER_REASONS[self.odometer_reason[0]]))
+        return r
+
+    monkeypatch.setattr(nav_aided.Navigator, "epoch", spy)
+    creep = tuple(("jump", 20.0 + 0.5 * k, None, 0.015) for k in range(6))
+    _run(creep)
+    assert reasons and reasons[0][1] == "counts-standing" and 20.0 < reasons[0][0] <= 21.5
