@@ -8,7 +8,9 @@ for the simulator's Monte Carlo). Each filter interval (``filter_rate_hz``, defa
 2. propagates the error covariance (``eskf.transition``/``propagate``);
 3. decides stand-still: **no odometer counts** over ``still_window_s`` **and** the inertial test
    (``aiding.standstill_statistic``) below its χ² threshold. The inertial test alone cannot tell
-   a constant-speed cruise from rest, so without odometer data there is no ZUPT;
+   a constant-speed cruise from rest, so without odometer data there is no ZUPT; and the
+   odometer must be admitted and consistent with the filter's speed this interval
+   (``_odometer_health``: a failing odometer is excluded and readmitted after a probation);
 4. applies the measurements that exist now, each its own gated Joseph update: standing →
    ZUPT + ZARU (and a face-end fix when the corrected chainage is within ``fix_window_m`` of a
    configured end); moving → NHC and the odometer's speed;
@@ -461,10 +463,14 @@ class Navigator:
                                         self._s_var_hist)
             self._s_hist[add, 0] = self.scale[add]
             self._s_var_hist[add, 0] = s_var[add]
-        jump = counts & (nis > self._jump_threshold)
+        # Beyond the jump quantile: a jump if the drive read more than the filter predicts,
+        # else a count that stopped within the interval (the onset of stuck or dead).
+        far = counts & (nis > self._jump_threshold)
+        jump = far & (np.abs(step / self.epoch_s) > np.abs(v_fwd_mean))
+        self._bad_reason = np.where(far & ~jump, _NO_COUNTS, self._bad_reason)
 
-        out = ok & ((self._bad_n >= self._fault_epochs) | jump | slip)
-        reason = np.where(jump, _JUMP, np.where(self._bad_n >= self._fault_epochs,
+        out = ok & ((self._bad_n >= self._fault_epochs) | far | slip)
+        reason = np.where(jump, _JUMP, np.where((self._bad_n >= self._fault_epochs) | far,
                                                 self._bad_reason, _SLIP))
         # Probation of the excluded: clean intervals with counts, reset by a failing one.
         test = ~ok & counts & ~bad
