@@ -20,7 +20,7 @@ The error state, its units and sign convention are those of ``nav.eskf``.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Generator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -222,6 +222,22 @@ class Navigator:
         instants of the interval, before bias correction; ``odometer_m`` (R,): the cumulative
         odometer distance at the interval's end.
         """
+        stages = self.epoch_stages(gyro_b, accel_b, odometer_m)
+        while True:
+            try:
+                next(stages)
+            except StopIteration as done:
+                return done.value
+
+    def epoch_stages(
+        self, gyro_b: np.ndarray, accel_b: np.ndarray, odometer_m: np.ndarray | None = None
+    ) -> Generator[None, None, EpochResult]:
+        """``epoch`` in stages: a generator that does one stage of the interval's work per
+        ``next`` (the integration, the propagation, each kind of measurement) and returns the
+        ``EpochResult`` (``StopIteration.value``). The service spreads an interval's work over
+        the loop's cycles this way; the arithmetic is ``epoch``'s. The arrays must stay
+        unchanged until it returns, and the navigator's state is complete only then.
+        """
         cfg = self.config
         r, c = self.r, self.samples_per_epoch
         if gyro_b.shape != (r, c, 3) or accel_b.shape != (r, c, 3):
@@ -241,6 +257,7 @@ class Navigator:
         self.t_s = float(hist.t_s[-1])
         self._g_prev = gyro_b[:, -1].copy()
         self._a_prev = accel_b[:, -1].copy()
+        yield
 
         w_raw = gyro_b.mean(axis=1)
         c_bn, w_mean, omega_nb0 = self._body_rates(w_raw)
@@ -279,6 +296,7 @@ class Navigator:
         v_fwd_mean = 0.5 * (v_fwd[:, 0] + v_fwd[:, -1] + 2.0 * v_fwd[:, 1:-1].sum(1)) / c
         v_fwd_end = v_fwd[:, -1]
         moving = ~standing if "zupt" in cfg.kinds else np.ones(r, dtype=bool)
+        yield
         if "zupt" in cfg.kinds and standing.any():
             c_bn, w_b, _ = self._body_rates(w_raw)
             zv = aiding.zero_velocity(self.v, cfg.zupt_sd_mps)
@@ -287,11 +305,13 @@ class Navigator:
             hm = np.concatenate((zv.h, zr.h), 1)
             var = np.concatenate((zv.var, zr.var))
             acted |= ACT_ZUPT * self._apply("zupt", z, hm, var, standing)
+            yield
         if "nhc" in cfg.kinds and moving.any():
             c_bn, _, omega_nb = self._body_rates(w_raw)
             m = aiding.nonholonomic(self.v, c_bn, omega_nb, np.asarray(cfg.nhc_lever_m, float),
                                     cfg.nhc_sd_mps)
             acted |= ACT_NHC * self._apply("nhc", m.z, m.h, m.var, moving)
+            yield
         if "odometer" in cfg.kinds and step is not None and moving.any():
             c_bn, _, omega_nb = self._body_rates(w_raw)
             v_p, h_p = aiding.body_velocity(self.v, c_bn, omega_nb, lever)
@@ -300,6 +320,7 @@ class Navigator:
             m = aiding.odometer_speed(v_mean, h_p[:, 1], step / self.epoch_s, self.scale,
                                       cfg.odometer_sd_mps, self._v_lin)
             acted |= ACT_ODOMETER * self._apply("odometer", m.z, m.h, m.var, moving)
+            yield
         if step is not None:
             # Smoothed drive speed (time constant ``_SPEED_TAU_S``) for a later Jacobian. It
             # takes each step one interval late: a reading's noise enters two consecutive

@@ -173,10 +173,11 @@ class Service:
         self._buf_g: Any = None  # the filter interval's fused samples, (1, C, 3)
         self._buf_a: Any = None
         self._buf_n = 0
+        self._stages: Any = None  # the pending interval's Navigator.epoch_stages
         self._bias_g: Vec3 = (0.0, 0.0, 0.0)  # the filter's biases for the steps in between
         self._bias_a: Vec3 = (0.0, 0.0, 0.0)
         self._sigma: Any = None  # the filter's 1σ (19,), as of the last interval end
-        self._acted = 0  # ACT_* bits of the interval that ended in this cycle
+        self._acted = 0  # ACT_* bits of the interval whose filter work ended in this cycle
         self._epoch = False  # whether one did
         self.rate_hz = config.loop.rate_hz
         self.schedule = Schedule(clock, self.rate_hz)
@@ -598,12 +599,12 @@ class Service:
         return False
 
     def _navigate_aided(self, g_b: Vec3, a_b: Vec3, dt: float, now_ns: int) -> bool:
-        """Navigate with the filter (module doc): the sample into the interval's buffer, then
-        a filter interval if it is full, else one ``strapdown.step`` with the filter's biases.
-        A cycle late by k deadlines (overrun, or no unit usable before) enters its sample
-        k + 1 times, so the filter's sample clock stays the loop's. Returns whether a ZUPT
-        acted."""
-        from firmware_py.nav.aided import ACT_FIX, ACT_ZUPT
+        """Navigate with the filter (module doc): the sample into the interval's buffer and one
+        ``strapdown.step`` with the filter's biases; one stage of a pending interval's filter
+        work; a full buffer starts the next. A cycle late by k deadlines (overrun, or no unit
+        usable before) enters its sample k + 1 times, so the filter's sample clock stays the
+        loop's. Returns whether a ZUPT acted."""
+        from firmware_py.nav.aided import ACT_ZUPT
 
         nav = self.navigator
         if self.odometer is not None:
@@ -611,35 +612,59 @@ class Service:
         self._acted = 0
         self._epoch = False
         c = nav.samples_per_epoch
-        h = 1.0 / self.rate_hz
-        bg, ba = self._bias_g, self._bias_a
         for _ in range(max(1, round(dt * self.rate_hz))):
             i = self._buf_n
             self._buf_g[0, i] = g_b
             self._buf_a[0, i] = a_b
-            if i + 1 < c:
-                self._buf_n = i + 1
-                self.state = strapdown.step(
-                    self.state, (g_b[0] - bg[0], g_b[1] - bg[1], g_b[2] - bg[2]),
-                    (a_b[0] - ba[0], a_b[1] - ba[1], a_b[2] - ba[2]), h)
-                continue
-            self._buf_n = 0
-            try:
-                res = nav.epoch(self._buf_g, self._buf_a,
-                                None if self.odometer is None else np.array([self._odo_m]))
-            except NavError as exc:
-                raise LoopError(f"aided filter failed: {exc}") from exc
-            self.state = nav.states[0]
-            self._filter_biases()
-            self._sigma = nav.sigma()[0]
-            acted = int(res.acted[0])
-            self._acted |= acted
-            self._epoch = True
-            if acted & ACT_ZUPT:
-                self.zupts += 1
-            if acted & ACT_FIX:
-                self._send_fix_event(now_ns)
+            self._buf_n = i + 1
+            self._step(g_b, a_b)
+            if self._stages is not None:
+                self._filter_stage(now_ns)
+            if self._buf_n == c:
+                if self._stages is not None:  # more stages than an interval has cycles
+                    while self._stages is not None:
+                        self._filter_stage(now_ns)
+                self._buf_n = 0
+                # The stages read the interval's samples while the buffer fills again.
+                self._stages = nav.epoch_stages(
+                    self._buf_g.copy(), self._buf_a.copy(),
+                    None if self.odometer is None else np.array([self._odo_m]))
+                self._filter_stage(now_ns)
         return bool(self._acted & ACT_ZUPT)
+
+    def _step(self, g_b: Vec3, a_b: Vec3) -> None:
+        bg, ba = self._bias_g, self._bias_a
+        self.state = strapdown.step(
+            self.state, (g_b[0] - bg[0], g_b[1] - bg[1], g_b[2] - bg[2]),
+            (a_b[0] - ba[0], a_b[1] - ba[1], a_b[2] - ba[2]), 1.0 / self.rate_hz)
+
+    def _filter_stage(self, now_ns: int) -> None:
+        """One stage of the pending interval's filter work; after the last, the corrected state
+        at the interval's end is the solution, advanced over the samples since then with the
+        new biases: the integration the next interval's ``epoch`` starts with."""
+        from firmware_py.nav.aided import ACT_FIX, ACT_ZUPT
+
+        nav = self.navigator
+        try:
+            next(self._stages)
+            return
+        except StopIteration as done:
+            res = done.value
+        except NavError as exc:
+            raise LoopError(f"aided filter failed: {exc}") from exc
+        self._stages = None
+        self.state = nav.states[0]
+        self._filter_biases()
+        for k in range(self._buf_n):
+            self._step(tuple(self._buf_g[0, k].tolist()), tuple(self._buf_a[0, k].tolist()))
+        self._sigma = nav.sigma()[0]
+        acted = int(res.acted[0])
+        self._acted |= acted
+        self._epoch = True
+        if acted & ACT_ZUPT:
+            self.zupts += 1
+        if acted & ACT_FIX:
+            self._send_fix_event(now_ns)
 
     def _filter_biases(self) -> None:
         """The biases the steps of the next interval remove: the filter's, its in-run part

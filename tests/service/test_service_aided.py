@@ -168,8 +168,10 @@ def test_recorded_solution_is_the_filter_run_offline_on_the_same_samples(aided_r
     # The loop's buffering, biases and hand-over must be invisible: the fused samples it used,
     # navigated offline by nav.aided alone (align_start over the alignment's samples less the
     # start-up biases the loop's fusion removes, then one epoch per 50 samples), give the
-    # poses of the interval-end cycles to float32 (the wire's) precision.
-    from firmware_py.nav import aided
+    # poses to float32 (the wire's) precision in the cycle that ends each interval's filter
+    # work, a few cycles after the interval (one stage a cycle): the corrected state at the
+    # interval's end, advanced over the samples since with the filter's biases.
+    from firmware_py.nav import aided, strapdown
     from firmware_py.sim import aided as sim_aided
     from firmware_py.sim import errors as sim_errors
 
@@ -190,15 +192,21 @@ def test_recorded_solution_is_the_filter_run_offline_on_the_same_samples(aided_r
                           100.0, start.gyro_bias[None], start.accel_bias[None],
                           odometer_m=np.array([svc.odo_start]))
     odo = np.array(svc.odo_loop)
-    ends = [i for i, q in enumerate(poses) if q.flags & 0x1000]
-    assert ends == list(range(49, len(poses), 50))
+    done = [i for i, q in enumerate(poses) if q.flags & 0x1000]
+    assert len(done) >= len(poses) // 50 - 1
     worst = 0.0
-    for e, i in enumerate(ends):
+    for e, i in enumerate(done):
         lo = 50 * e
-        res = nav.epoch(gl[None, lo:lo + 50, 0], gl[None, lo:lo + 50, 1], odo[i:i + 1])
+        end = lo + 49
+        assert end < i <= end + 5  # integration, propagation, up to three kinds of update
+        res = nav.epoch(gl[None, lo:lo + 50, 0], gl[None, lo:lo + 50, 1], odo[end:end + 1])
         assert aiding_acted(poses[i].flags) == int(res.acted[0])
-        worst = max(worst, float(np.abs(nav.d[0] - np.array(poses[i].d_enu)).max()),
-                    float(np.abs(nav.v[0] - np.array(poses[i].v_enu)).max()))
+        k = math.exp(-nav.epoch_s / nav.params.gyro_bias_tau_s)
+        bg = nav.bg[0] + k * nav.mg[0]
+        now = strapdown.integrate(nav.states[0], gl[end + 1:i + 1, 0] - bg,
+                                  gl[end + 1:i + 1, 1] - nav.ba[0], 0.01)
+        worst = max(worst, float(np.abs(now.d_enu[-1] - np.array(poses[i].d_enu)).max()),
+                    float(np.abs(now.v_enu[-1] - np.array(poses[i].v_enu)).max()))
         sd = nav.sigma()[0]
         assert poses[i].sd[0] == pytest.approx(math.hypot(sd[0], sd[1]), rel=2e-3)
     assert worst < 1e-5
