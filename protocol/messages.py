@@ -43,7 +43,7 @@ UNIT_MASK = 0x00F0
 MAX_UNITS = 4
 FLAGS_RESERVED = 0xFF00  # pose v1: sent as 0, ignored on receipt
 # Pose v2 only: bits 8..11, which aiding acted in this cycle (the filter's ACT_* bits shifted
-# by 8), bit 12, a filter interval ended in this cycle (the sd fields are new).
+# by 8), bit 12, the filter's work of an interval ended in this cycle (the sd fields are new).
 AIDING_SHIFT = 8
 AIDED_ZUPT = 0x0100  # zero-velocity (and zero-rate) update
 AIDED_NHC = 0x0200  # non-holonomic constraint
@@ -154,8 +154,9 @@ _NAN3 = (math.nan, math.nan, math.nan)
 class PoseV2(Pose):
     """Pose version 2: pose v1 and the filter's 1σ, ``sd`` = (horizontal position m, height m,
     heading deg), sent as IEEE binary16 (3 significant digits; NaN: no estimate yet). Flags
-    bits 8..11 say which aiding acted in the cycle, bit 12 that a filter interval ended in it
-    (``aiding_acted``, ``FILTER_EPOCH``). ``from_filter`` builds it from the loop's values."""
+    bits 8..11 say which aiding acted in the cycle, bit 12 that the filter's work of an interval
+    ended in it (``aiding_acted``, ``FILTER_EPOCH``). ``from_filter`` builds it from the loop's
+    values."""
 
     sd: tuple[float, float, float] = _NAN3
 

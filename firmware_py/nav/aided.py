@@ -230,13 +230,23 @@ class Navigator:
                 return done.value
 
     def epoch_stages(
-        self, gyro_b: np.ndarray, accel_b: np.ndarray, odometer_m: np.ndarray | None = None
+        self,
+        gyro_b: np.ndarray,
+        accel_b: np.ndarray,
+        odometer_m: np.ndarray | None = None,
+        history: strapdown.NavHistory | None = None,
     ) -> Generator[None, None, EpochResult]:
         """``epoch`` in stages: a generator that does one stage of the interval's work per
-        ``next`` (the integration, the propagation, each kind of measurement) and returns the
-        ``EpochResult`` (``StopIteration.value``). The service spreads an interval's work over
-        the loop's cycles this way; the arithmetic is ``epoch``'s. The arrays must stay
-        unchanged until it returns, and the navigator's state is complete only then.
+        ``next`` (the integration, the propagation, the stand-still decision, each kind of
+        measurement) and returns the ``EpochResult`` (``StopIteration.value``). The service
+        spreads an interval's work over the loop's cycles this way; the arithmetic is
+        ``epoch``'s. The arrays must stay unchanged until it returns, and the navigator's
+        state is complete only then.
+
+        ``history``: the interval's integration, (R, C+1, …) from ``states`` with the
+        samples less this navigator's biases (the in-run part decayed over the interval, as
+        below), when the caller has stepped them already (the service's loop); else it is
+        integrated here.
         """
         cfg = self.config
         r, c = self.r, self.samples_per_epoch
@@ -247,7 +257,10 @@ class Navigator:
         self.mg *= math.exp(-self.epoch_s / self.params.gyro_bias_tau_s)  # its expectation
         g = gyro_b - (self.bg + self.mg)[:, None, :]
         a = accel_b - self.ba[:, None, :]
-        hist = strapdown.integrate_many(self._states, g, a, self.dt)
+        hist = history if history is not None else strapdown.integrate_many(
+            self._states, g, a, self.dt)
+        if hist.q.shape != (r, c + 1, 4):
+            raise NavInputError(f"epoch: history must be ({r}, {c + 1}, …), got {hist.q.shape}")
         self.q = hist.q[:, -1].copy()
         self.v = hist.v_enu[:, -1].copy()
         self.lat = hist.lat_rad[:, -1].copy()
@@ -265,6 +278,7 @@ class Navigator:
         f_n = np.einsum("rij,rj->ri", c_bn, f_mean)
         phi, qd = eskf.transition(c_bn, f_n, self.v, self.lat, self.h, self.epoch_s, self.params)
         self.cov = eskf.propagate(self.cov, phi, qd)
+        yield
 
         # Stand-still: the odometer and the inertial test together.
         acted = np.zeros(r, dtype=int)

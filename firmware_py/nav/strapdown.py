@@ -271,6 +271,20 @@ class NavHistory:
         return att.angles_from_quat_array(q.reshape(-1, 4)).reshape(q.shape[:-1] + (3,))
 
 
+def history_of(runs: Sequence[Sequence[NavState]]) -> NavHistory:
+    """The ``integrate_many`` history (R, K+1, …) of R runs' states, each run's K+1 states
+    (a loop that steps sample by sample keeps its own; ``t_s`` is the first run's)."""
+    return NavHistory(
+        t_s=np.array([s.t_s for s in runs[0]]),
+        q=np.array([[s.q for s in r] for r in runs]),
+        v_enu=np.array([[s.v_enu for s in r] for r in runs]),
+        lat_rad=np.array([[s.lat_rad for s in r] for r in runs]),
+        lon_rad=np.array([[s.lon_rad for s in r] for r in runs]),
+        h_m=np.array([[s.h_m for s in r] for r in runs]),
+        d_enu=np.array([[s.d_enu for s in r] for r in runs]),
+    )
+
+
 def _check_series(a: np.ndarray, name: str, ndim: int) -> np.ndarray:
     arr = np.asarray(a, dtype=float)
     if arr.ndim != ndim or arr.shape[-1] != 3:

@@ -15,14 +15,15 @@ from the loop itself, so a stalled loop stops pinging and systemd restarts the s
 **Aided** (``[aiding] kinds`` not empty; off by default, and then nothing here changes): the
 aided filter ``nav.aided.Navigator`` (one run) replaces the plain strapdown and its
 ``strapdown.zupt``. It starts from ``align_start`` over the alignment's fused samples. Each
-cycle ``_navigate`` reads the odometer and buffers the fused sample; a cycle that ends a filter
-interval hands the interval's samples and the odometer distance to ``Navigator.epoch`` and the
-navigator's corrected state becomes the solution (the filter is authoritative at every
-interval end). The cycles in between advance that state with ``strapdown.step`` from the same
-samples with the filter's bias estimates removed, the very integration ``epoch`` repeats, so
-the pose is continuous and moves only by the filter's correction at an interval end. Pose
-frames are version 2 (the filter's σ and what aided), status frames carry the filter's
-estimates, and each applied face-end fix sends a ``face-end-fix`` event.
+cycle ``_navigate`` reads the odometer, buffers the fused sample and advances the solution with
+``strapdown.step`` with the filter's bias estimates removed. A cycle that ends a filter interval
+starts ``Navigator.epoch_stages`` on the interval's samples and the odometer distance; it and
+the next cycles run one stage each (the whole interval's work in one cycle would overrun a Pi
+3B's 10 ms), and the cycle that finishes it makes the navigator's corrected interval-end state,
+advanced over the samples since with the new biases (the integration the next ``epoch``
+starts with), the solution: the filter is authoritative from then on, and the pose moves only
+by its correction. Pose frames are version 2 (the filter's σ and what aided), status frames
+carry the filter's estimates, and each applied face-end fix sends a ``face-end-fix`` event.
 """
 
 from __future__ import annotations
@@ -174,6 +175,7 @@ class Service:
         self._buf_a: Any = None
         self._buf_n = 0
         self._stages: Any = None  # the pending interval's Navigator.epoch_stages
+        self._hist: list[strapdown.NavState] = []  # the loop's states since the interval began
         self._bias_g: Vec3 = (0.0, 0.0, 0.0)  # the filter's biases for the steps in between
         self._bias_a: Vec3 = (0.0, 0.0, 0.0)
         self._sigma: Any = None  # the filter's 1σ (19,), as of the last interval end
@@ -509,6 +511,7 @@ class Service:
         self._buf_g = np.zeros((1, c, 3))
         self._buf_a = np.zeros((1, c, 3))
         self._buf_n = 0
+        self._hist = [nav.states[0]]
         self._filter_biases()
         self._sigma = nav.sigma()[0]
 
@@ -625,10 +628,13 @@ class Service:
                     while self._stages is not None:
                         self._filter_stage(now_ns)
                 self._buf_n = 0
-                # The stages read the interval's samples while the buffer fills again.
+                # The stages read the interval's samples while the buffer fills again; the
+                # loop's own steps are the interval's integration.
                 self._stages = nav.epoch_stages(
                     self._buf_g.copy(), self._buf_a.copy(),
-                    None if self.odometer is None else np.array([self._odo_m]))
+                    None if self.odometer is None else np.array([self._odo_m]),
+                    strapdown.history_of([self._hist]))
+                self._hist = [self.state]
                 self._filter_stage(now_ns)
         return bool(self._acted & ACT_ZUPT)
 
@@ -637,6 +643,7 @@ class Service:
         self.state = strapdown.step(
             self.state, (g_b[0] - bg[0], g_b[1] - bg[1], g_b[2] - bg[2]),
             (a_b[0] - ba[0], a_b[1] - ba[1], a_b[2] - ba[2]), 1.0 / self.rate_hz)
+        self._hist.append(self.state)
 
     def _filter_stage(self, now_ns: int) -> None:
         """One stage of the pending interval's filter work; after the last, the corrected state
@@ -654,6 +661,7 @@ class Service:
             raise LoopError(f"aided filter failed: {exc}") from exc
         self._stages = None
         self.state = nav.states[0]
+        self._hist = [self.state]
         self._filter_biases()
         for k in range(self._buf_n):
             self._step(tuple(self._buf_g[0, k].tolist()), tuple(self._buf_a[0, k].tolist()))

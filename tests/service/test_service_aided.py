@@ -198,7 +198,7 @@ def test_recorded_solution_is_the_filter_run_offline_on_the_same_samples(aided_r
     for e, i in enumerate(done):
         lo = 50 * e
         end = lo + 49
-        assert end < i <= end + 5  # integration, propagation, up to three kinds of update
+        assert end < i <= end + 5  # hand-over, propagation, stand-still, NHC, odometer
         res = nav.epoch(gl[None, lo:lo + 50, 0], gl[None, lo:lo + 50, 1], odo[end:end + 1])
         assert aiding_acted(poses[i].flags) == int(res.acted[0])
         k = math.exp(-nav.epoch_s / nav.params.gyro_bias_tau_s)
