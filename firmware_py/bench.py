@@ -669,6 +669,7 @@ def bench(args: argparse.Namespace, faults: Sequence[Any] = ()) -> dict[str, Any
         "crc_errors": run.crc_errors,
         "timing": {
             "period_ms_p50": t["period_ms_p50"],
+            "jitter_ms_p50": t["jitter_ms_p50"],
             "jitter_ms_p99": t["jitter_ms_p99"],
             "jitter_ms_max": t["jitter_ms_max"],
             "overruns": t["overruns"],
@@ -750,7 +751,8 @@ def format_report(r: dict[str, Any]) -> str:
         f"{r['frames_lost']} lost ({r['frames_dropped_at_writer']} dropped at the writer), "
         f"{r['crc_errors']} CRC errors"),
         (f"loop:    {r['cycles']} cycles at {r['cycles_per_s']:.0f} cycles/s; period p50 "
-        f"{t['period_ms_p50']:.3f} ms, jitter p99 {t['jitter_ms_p99']:.3f} ms, max "
+        f"{t['period_ms_p50']:.3f} ms, jitter p50 {t['jitter_ms_p50']:.3f} ms, p99 "
+        f"{t['jitter_ms_p99']:.3f} ms, max "
         f"{t['jitter_ms_max']:.3f} ms, {t['overruns']} overruns"),
         "cost:    " + ", ".join(f"{k} {v:.1f}" for k, v in st.items())
         + f" µs (p50; whole cycle {t['cycle_cost_us_p50']:.1f} µs)",
