@@ -8,8 +8,8 @@ The instruction count runs ``nav.aided.Navigator`` with one run on four fused AD
 (the ``shuttle`` legs after a 30 s stand, aiding zupt,nhc,odometer) under callgrind for two
 numbers of filter intervals after the same start, and divides the difference by the 100 Hz
 cycles between them: the strapdown step of every cycle plus the filter's interval work spread
-over its cycles. The service's own work (monitor, fusion, encoding) is not in it; add
-``bench_instructions.py``'s figure for the whole loop.
+over its cycles. The service's own work (monitor, fusion, encoding) is not in it;
+``bench_instructions.py --aiding`` counts the whole aided loop, cycle by cycle.
 """
 
 from __future__ import annotations
