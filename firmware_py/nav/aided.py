@@ -22,7 +22,7 @@ The error state, its units and sign convention are those of ``nav.eskf``.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Generator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -247,6 +247,32 @@ class Navigator:
         instants of the interval, before bias correction; ``odometer_m`` (R,): the cumulative
         odometer distance at the interval's end.
         """
+        stages = self.epoch_stages(gyro_b, accel_b, odometer_m)
+        while True:
+            try:
+                next(stages)
+            except StopIteration as done:
+                return done.value
+
+    def epoch_stages(
+        self,
+        gyro_b: np.ndarray,
+        accel_b: np.ndarray,
+        odometer_m: np.ndarray | None = None,
+        history: strapdown.NavHistory | None = None,
+    ) -> Generator[None, None, EpochResult]:
+        """``epoch`` in stages: a generator that does one stage of the interval's work per
+        ``next`` (the integration, the propagation, the stand-still decision, each kind of
+        measurement) and returns the ``EpochResult`` (``StopIteration.value``). The service
+        spreads an interval's work over the loop's cycles this way; the arithmetic is
+        ``epoch``'s. The arrays must stay unchanged until it returns, and the navigator's
+        state is complete only then.
+
+        ``history``: the interval's integration, (R, C+1, …) from ``states`` with the
+        samples less this navigator's biases (the in-run part decayed over the interval, as
+        below), when the caller has stepped them already (the service's loop); else it is
+        integrated here.
+        """
         cfg = self.config
         r, c = self.r, self.samples_per_epoch
         if gyro_b.shape != (r, c, 3) or accel_b.shape != (r, c, 3):
@@ -256,7 +282,10 @@ class Navigator:
         self.mg *= math.exp(-self.epoch_s / self.params.gyro_bias_tau_s)  # its expectation
         g = gyro_b - (self.bg + self.mg)[:, None, :]
         a = accel_b - self.ba[:, None, :]
-        hist = strapdown.integrate_many(self._states, g, a, self.dt)
+        hist = history if history is not None else strapdown.integrate_many(
+            self._states, g, a, self.dt)
+        if hist.q.shape != (r, c + 1, 4):
+            raise NavInputError(f"epoch: history must be ({r}, {c + 1}, …), got {hist.q.shape}")
         self.q = hist.q[:, -1].copy()
         self.v = hist.v_enu[:, -1].copy()
         self.lat = hist.lat_rad[:, -1].copy()
@@ -266,6 +295,7 @@ class Navigator:
         self.t_s = float(hist.t_s[-1])
         self._g_prev = gyro_b[:, -1].copy()
         self._a_prev = accel_b[:, -1].copy()
+        yield
 
         w_raw = gyro_b.mean(axis=1)
         c_bn, w_mean, omega_nb0 = self._body_rates(w_raw)
@@ -273,6 +303,7 @@ class Navigator:
         f_n = np.einsum("rij,rj->ri", c_bn, f_mean)
         phi, qd = eskf.transition(c_bn, f_n, self.v, self.lat, self.h, self.epoch_s, self.params)
         self.cov = eskf.propagate(self.cov, phi, qd)
+        yield
 
         lever = np.asarray(cfg.lever_arm_m, dtype=float)
         # The contact point's forward speed at every sample of the interval (trapezoid mean).
@@ -307,6 +338,7 @@ class Navigator:
 
         # Each measurement is predicted from the nominal state as the previous ones left it.
         moving = ~standing if "zupt" in cfg.kinds else np.ones(r, dtype=bool)
+        yield
         if "zupt" in cfg.kinds and standing.any():
             c_bn, w_b, _ = self._body_rates(w_raw)
             zv = aiding.zero_velocity(self.v, cfg.zupt_sd_mps)
@@ -315,12 +347,14 @@ class Navigator:
             hm = np.concatenate((zv.h, zr.h), 1)
             var = np.concatenate((zv.var, zr.var))
             acted |= ACT_ZUPT * self._apply("zupt", z, hm, var, standing)
+            yield
         if "nhc" in cfg.kinds and moving.any():
             c_bn, _, omega_nb = self._body_rates(w_raw)
             m = aiding.nonholonomic(self.v, c_bn, omega_nb, np.asarray(cfg.nhc_lever_m, float),
                                     cfg.nhc_sd_mps)
             acted |= ACT_NHC * self._apply("nhc", m.z, m.h, m.var + self._nhc_second_order(c_bn),
                                            moving)
+            yield
         if "odometer" in cfg.kinds and step is not None and moving.any():
             c_bn, _, omega_nb = self._body_rates(w_raw)
             v_p, h_p = aiding.body_velocity(self.v, c_bn, omega_nb, lever)
@@ -331,6 +365,7 @@ class Navigator:
             # An interval without counts is a stand (the ZUPT's) or a fault, never a speed.
             acted |= ACT_ODOMETER * self._apply("odometer", m.z, m.h, m.var,
                                                 moving & self.odometer_ok & (step != 0.0))
+            yield
         if step is not None:
             step = self._odometer_step(step, odo_trusted, w_raw, v_fwd_mean, v_fwd_end)
             # Smoothed drive speed (time constant ``_SPEED_TAU_S``) for a later Jacobian. It
