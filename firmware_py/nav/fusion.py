@@ -28,6 +28,14 @@ What is computed:
   centroid of the units used (the terms are linear in r). ``ω̇`` is the backward difference of
   successive fused rates (zero on the first cycle and after ``reset``).
 
+**Per-unit residuals** (``Fusion.unit_residuals``, held by ``UnitResiduals``): what the array
+cannot fuse away is each unit's own error, the least-squares residual
+``e_k = z_k − R_k x̂ − ĉ`` (unit axes; ``R_kᵀ e_k`` in body axes). The residuals of a solution
+satisfy ``Hᵀe = 0``: ``Σ e_k = 0`` and ``Σ R_kᵀ e_k = 0``. Removing held residuals from the units
+therefore changes neither the all-present ``x̂`` nor ``ĉ`` (the solution is linear in the data
+and ``e`` lies in its null space), while a subset no longer loses the departed unit's share:
+without them the fused vector jumps by ``−R_jᵀ e_j / (N − 1)`` when unit j drops (paper layout).
+
 If all ``R_k`` are equal (for example N = 1) the common mode is unobservable: the estimates then
 stay at their reset values (zero by default) and ``common_mode_observable`` is False.
 
@@ -137,6 +145,7 @@ class Fusion:
                 f"common_mode_tau_s ({common_mode_tau_s} s) and rate_hz ({rate_hz} Hz) must be > 0"
             )
         self._n = len(rot)
+        self._rot_np = rot
         self._rot = tuple(_t(r) for r in rot)
         self._arm = tuple((float(a[0]), float(a[1]), float(a[2])) for a in arm)
         s, minv = _ls_matrices(rot)
@@ -357,6 +366,147 @@ class Fusion:
             return tuple(out)
 
         return norms(gyro, w, cg, None), norms(accel, f, ca, levers)
+
+    def unit_residuals(
+        self, gyro: Sequence[Sequence[float]], accel: Sequence[Sequence[float]]
+    ) -> tuple[tuple[Vec3, ...], tuple[Vec3, ...]]:
+        """Each unit's least-squares residual ``e_k = z_k − R_k x̂ − ĉ`` (unit axes) of the
+        all-present solution of the given per-unit vectors: (gyro, accel), one per unit.
+
+        Meant for a stand's mean samples: at rest the lever-arm terms vanish, so none are
+        removed. ``Σ e_k = 0`` and ``Σ R_kᵀ e_k = 0`` (module docstring). For an unobservable
+        layout the residual is taken against the plain mean with no common mode.
+        """
+        return self._residuals(gyro), self._residuals(accel)
+
+    def _residuals(self, z_in: Sequence[Sequence[float]]) -> tuple[Vec3, ...]:
+        z = np.asarray(z_in, dtype=float)
+        if z.shape != (self._n, 3) or not np.all(np.isfinite(z)):
+            raise FusionError(f"unit_residuals: expected {self._n} finite 3-vectors, got "
+                              f"shape {z.shape}")
+        rot = self._rot_np
+        a = np.einsum("nji,nj->i", rot, z) / self._n
+        c = np.zeros(3)
+        x = a
+        if self._minv is not None:
+            s = np.asarray(self._s)
+            c = np.asarray(self._minv) @ (z.mean(axis=0) - s @ a)
+            x = a - s.T @ c
+        e = z - np.einsum("nij,j->ni", rot, x) - c
+        return tuple((float(v[0]), float(v[1]), float(v[2])) for v in e)
+
+
+class UnitResiduals:
+    """Each unit's gyro and accelerometer residual, estimated at stands and held (unit axes),
+    removed from every unit's sample before fusion (``remove``).
+
+    Why: a unit's turn-on bias ``b_k`` splits exactly into three parts, ``b_k = R_k b̄ + c +
+    e_k``: the fused array's bias ``b̄`` (what the fused solution sees: removed once at start-up
+    against the Earth rate and normal gravity, then the aided filter's bias state), the common
+    mode ``c`` (``Fusion``'s held estimate) and the residual ``e_k`` held here. The residuals
+    never reach the all-present fused output, but when unit j drops out the others' mean moves
+    by ``−R_jᵀ e_j / (N − 1)``: for MPU-6050s (turn-on biases of degrees per second and tens
+    of mg per unit) tens of degrees of heading and tens of metres in a minute. With the residuals removed the
+    three left agree with the four. Individual accelerometer biases are not observable from the
+    array alone (only ``b̄ + c`` and ``e_k`` are); the residual is exactly the part a dropout
+    needs. The same form serves the gyros: at rest each unit's gyro bias against the Earth rate
+    is observable, but its ``b̄`` part belongs to the fused solution (the filter re-estimates
+    it at every stop), so only ``e_k`` is re-estimated here and neither the filter's
+    fused-bias state nor ``c`` is disturbed.
+
+    Per stand only cycles with every unit usable count (the residual is that of the
+    all-present solution; ``add`` ignores the others); a stand with fewer than ``min_samples``
+    such cycles changes nothing. Stands, not motion: at rest the lever-arm terms vanish and
+    every unit sees the same Earth rate and gravity, so what a misaligned unit contributes
+    (its mounting error × rate or force) is the static part the array will see again at the
+    next stand, not a turn's. The stand's estimate is blended with the held one in proportion
+    to the samples behind each, the held weight capped at ``memory`` samples: a short stand
+    does not replace a long alignment, and a bias that has changed is followed within a few
+    stands. Any blend of residuals is again a residual (``Hᵀe = 0`` is linear), so an update
+    moves neither the all-present fused output nor ``c``: the solution stays continuous. A unit
+    that is out keeps its held residual and uses it when it is readmitted, until the next stand
+    with every unit in.
+    """
+
+    def __init__(self, fusion: Fusion, *, min_samples: int, memory: int) -> None:
+        if min_samples < 1 or memory < 1:
+            raise FusionError(f"UnitResiduals: min_samples ({min_samples}) and memory "
+                              f"({memory}) must be ≥ 1")
+        self._fusion = fusion
+        self._n = fusion.n_units
+        self.min_samples = int(min_samples)
+        self.memory = int(memory)
+        zero: Vec3 = (0.0, 0.0, 0.0)
+        self.gyro: tuple[Vec3, ...] = (zero,) * self._n  # held e_k, rad/s, unit axes
+        self.accel: tuple[Vec3, ...] = (zero,) * self._n  # m/s²
+        self.weight = 0  # samples behind the held values (capped at memory when blended)
+        self.updates = 0
+        self._pend = [0.0] * (6 * self._n)  # the current interval's sums: g then a, per unit
+        self._pend_n = 0
+        self._stand = [0.0] * (6 * self._n)  # the current stand's
+        self._stand_n = 0
+
+    def add(self, gyro: Sequence[Vec3 | None], accel: Sequence[Vec3 | None]) -> None:
+        """One cycle's samples (unit axes, before ``remove``; None = unit excluded) into the
+        current interval; a cycle without every unit does not count."""
+        if None in gyro or None in accel:
+            return
+        p = self._pend
+        i = 0
+        for g, a in zip(gyro, accel):
+            p[i] += g[0]  # type: ignore[index]
+            p[i + 1] += g[1]  # type: ignore[index]
+            p[i + 2] += g[2]  # type: ignore[index]
+            p[i + 3] += a[0]  # type: ignore[index]
+            p[i + 4] += a[1]  # type: ignore[index]
+            p[i + 5] += a[2]  # type: ignore[index]
+            i += 6
+        self._pend_n += 1
+
+    def end_interval(self, standing: bool) -> bool:
+        """The interval since the last call was (not) part of a stand: its cycles join the
+        stand, or a stand that just ended updates the held residuals. Returns whether it did."""
+        if standing:
+            self._stand = [s + p for s, p in zip(self._stand, self._pend)]
+            self._stand_n += self._pend_n
+        self._pend = [0.0] * len(self._pend)
+        self._pend_n = 0
+        return False if standing else self.end_stand()
+
+    def end_stand(self) -> bool:
+        """Close the current stand: blend its residuals into the held ones (class docstring)
+        if it has ``min_samples`` cycles. Returns whether the held values changed."""
+        n, sums = self._stand_n, self._stand
+        self._stand = [0.0] * len(sums)
+        self._stand_n = 0
+        if n < self.min_samples:
+            return False
+        m = [x / n for x in sums]
+        g = [m[6 * k: 6 * k + 3] for k in range(self._n)]
+        a = [m[6 * k + 3: 6 * k + 6] for k in range(self._n)]
+        eg, ea = self._fusion.unit_residuals(g, a)
+        w = min(self.weight, self.memory)
+        self.gyro = _blend(self.gyro, eg, w, n)
+        self.accel = _blend(self.accel, ea, w, n)
+        self.weight = w + n
+        self.updates += 1
+        return True
+
+    def remove(self, gyro: Sequence[Vec3 | None], accel: Sequence[Vec3 | None]
+               ) -> tuple[list[Vec3 | None], list[Vec3 | None]]:
+        """The samples with each unit's held residuals removed (None stays None)."""
+        go: list[Vec3 | None] = []
+        ao: list[Vec3 | None] = []
+        for z, a, eg, ea in zip(gyro, accel, self.gyro, self.accel):
+            go.append(None if z is None else (z[0] - eg[0], z[1] - eg[1], z[2] - eg[2]))
+            ao.append(None if a is None else (a[0] - ea[0], a[1] - ea[1], a[2] - ea[2]))
+        return go, ao
+
+
+def _blend(held: tuple[Vec3, ...], new: tuple[Vec3, ...], w: int, n: int) -> tuple[Vec3, ...]:
+    t = 1.0 / (w + n)
+    return tuple(((w * h[0] + n * e[0]) * t, (w * h[1] + n * e[1]) * t, (w * h[2] + n * e[2]) * t)
+                 for h, e in zip(held, new))
 
 
 # ---------------------------------------------------------------------------------------------

@@ -40,7 +40,7 @@ from firmware_py.integrity.monitor import Monitor, MonitorResult, PresenceMonito
 from firmware_py.nav import earth, strapdown
 from firmware_py.nav.attitude import quat_from_angles
 from firmware_py.nav.errors import NavError
-from firmware_py.nav.fusion import Fusion
+from firmware_py.nav.fusion import Fusion, UnitResiduals
 from firmware_py.service.config import Config
 from firmware_py.service.errors import LoopError, StartupError
 from firmware_py.service.realtime import GcBudget
@@ -69,6 +69,10 @@ Vec3 = tuple[float, float, float]
 # With every unit lost the solution cannot be propagated; after this long the service gives up
 # (exit 1) so systemd restarts it and re-probes the bus.
 ALL_LOST_GRACE_S = 2.0
+# The per-unit residuals (nav.fusion.UnitResiduals): a stand shorter than this (cycles with
+# every unit in) changes nothing; the held estimate weighs at most this much stand time.
+RESIDUAL_MIN_STAND_S = 1.0
+RESIDUAL_MEMORY_S = 60.0
 
 
 class Writer(Protocol):
@@ -188,10 +192,12 @@ class Service:
         self.unit_starts: list[Any] = []
         self.started_units: list[bool] = []
         self.gyro_bias_b: tuple[float, float, float] = (0.0, 0.0, 0.0)
-        # Each unit's own gyro bias (unit axes), removed before fusion: one fused bias would
-        # leave each unit's turn-on bias in it, and they leak through the held common mode
-        # when a unit drops out (a 3-unit solution then turns by tens of degrees a minute).
-        self.unit_gyro_bias: list[tuple[float, float, float]] = []
+        # Each unit's gyro and accelerometer residual against the fused solution, removed
+        # before fusion so that a unit dropping out does not shift the fused rate and specific
+        # force by its share (nav.fusion.UnitResiduals); estimated at the alignment and, with
+        # the aided filter's stand-still decision, at every stand.
+        self.residuals: UnitResiduals | None = None
+        self._stand_samples = False  # whether _fuse feeds the residuals' stand sums
         self.accel_bias_b: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self.aligned = False
         self.cycles = 0
@@ -390,13 +396,11 @@ class Service:
             sg = [0.0, 0.0, 0.0]
             sa = [0.0, 0.0, 0.0]
             used = 0
-            n_units = len(self.array.rotations)
             # With aiding the filter starts from the alignment's fused samples themselves.
             keep = self.aiding is not None
             kept_g: list[Vec3] = []
             kept_a: list[Vec3] = []
-            su = [[0.0, 0.0, 0.0] for _ in range(n_units)]
-            nu = [0] * n_units
+            self._start_residuals()
             sched = self.schedule
             status_every = max(1, round(self.rate_hz))
             sched.start()
@@ -421,11 +425,6 @@ class Service:
                 if keep:
                     kept_g.append(g_b)
                     kept_a.append(a_b)
-                for k, (smp, ok) in enumerate(zip(samples, usable, strict=True)):
-                    if ok and smp is not None:
-                        nu[k] += 1
-                        for j in range(3):
-                            su[k][j] += smp.gyro_rps[j]
                 for j in range(3):
                     sg[j] += g_b[j]
                     sa[j] += a_b[j]
@@ -437,20 +436,7 @@ class Service:
             if al.gyro_bias_calibration:
                 q = quat_from_angles(heading, pitch, roll)
                 self.gyro_bias_b = gyro_bias_at_rest(mean_g, math.radians(pos.lat_deg), q)
-                # Per unit: its mean rate against the Earth rate seen in its own axes, R_k Cᵀω_ie.
-                w_b = [m - b for m, b in zip(mean_g, self.gyro_bias_b, strict=True)]
-                self.unit_gyro_bias = []
-                for r, sums, cnt in zip(self.array.rotations, su, nu, strict=True):
-                    w_u = [sum(r[i][j] * w_b[j] for j in range(3)) for i in range(3)]
-                    self.unit_gyro_bias.append(
-                        (sums[0] / cnt - w_u[0], sums[1] / cnt - w_u[1], sums[2] / cnt - w_u[2])
-                        if cnt else (0.0, 0.0, 0.0))
-                # The held common mode restarts from what the corrected units read in common.
-                rots = self.array.rotations
-                cm = [sum(sum(r[i][j] * w_b[j] for j in range(3)) for r in rots) / len(rots)
-                      for i in range(3)]
-                assert self.fusion is not None
-                self.fusion.reset_common_mode(cm, self.fusion.common_mode_accel_mps2)
+            self._end_alignment_stand()
             if al.accel_bias_calibration:
                 self.accel_bias_b = accel_bias_at_rest(mean_a, math.radians(pos.lat_deg),
                                                        pos.h_m)
@@ -472,6 +458,41 @@ class Service:
             self.state = self.navigator.states[0]
         self._aligned_from_schedule = n > 0
         return True
+
+    def _start_residuals(self) -> None:
+        """The per-unit residuals (``nav.fusion.UnitResiduals``), fed by ``_fuse`` from now on:
+        the alignment is the first stand."""
+        assert self.fusion is not None
+        self.residuals = UnitResiduals(
+            self.fusion, min_samples=max(1, round(RESIDUAL_MIN_STAND_S * self.rate_hz)),
+            memory=max(1, round(RESIDUAL_MEMORY_S * self.rate_hz)))
+        self._stand_samples = True
+
+    def _end_alignment_stand(self) -> None:
+        """The alignment's stand gives the first residuals (whatever the bias-calibration
+        keys: they are the array's own disagreement, not a calibration against a reference;
+        the all-present fused samples the alignment averaged do not depend on them). Later
+        stands need a stand-still decision that can be trusted, the aided filter's (odometer
+        and inertial test, ``_residuals_interval``); without it the residuals stay those of
+        the alignment: the inertial detector also fires in a slow turn, whose rate × a
+        unit's mounting error would be learned as that unit's gyro residual."""
+        res = self.residuals
+        assert res is not None
+        res.end_interval(True)
+        if not res.end_stand():
+            log.warning("alignment: fewer than %g s with every unit usable; per-unit residuals "
+                        "not estimated (a unit dropping out shifts the fused solution by its "
+                        "share)", RESIDUAL_MIN_STAND_S)
+        self._stand_samples = self.aiding is not None and self.odometer is not None
+
+    def _residuals_interval(self, standing: bool) -> None:
+        """One filter interval ended, standing or not (the navigator's decision): a stand that
+        ends re-estimates every unit's residuals (``UnitResiduals.end_interval``)."""
+        res = self.residuals
+        if res is None or not self._stand_samples:
+            return
+        if res.end_interval(standing):
+            log.info("stand: per-unit residuals re-estimated (update %d)", res.updates)
 
     def _start_filter(self, gyro_b: Any, accel_b: Any) -> None:
         """The aided filter from the alignment's fused samples ((K, 3) each, the start-up's
@@ -528,19 +549,15 @@ class Service:
     def _fuse(self, samples: Sequence[ImuSample | None], usable: Sequence[bool]
               ) -> tuple[Vec3, Vec3, int] | None:
         """Fuse the usable samples: (body rate rad/s, specific force m/s², mask of the units
-        used), the calibrated biases removed; None when no unit is usable. The common-mode
-        estimate is held while any unit is out."""
+        used), the calibrated biases removed; None when no unit is usable. Each unit's held
+        residual is removed first (the samples feed the current stand's sums while stands are
+        counted); the common-mode estimate is held while any unit is out."""
         gyro: list[Vec3 | None] = []
         accel: list[Vec3 | None] = []
         mask = 0
-        ub = self.unit_gyro_bias
         for k, (s, u) in enumerate(zip(samples, usable)):
             if u and s is not None:
-                if ub:
-                    w, b = s.gyro_rps, ub[k]
-                    gyro.append((w[0] - b[0], w[1] - b[1], w[2] - b[2]))
-                else:
-                    gyro.append(s.gyro_rps)
+                gyro.append(s.gyro_rps)
                 accel.append(s.accel_mps2)
                 mask |= 1 << k
             else:
@@ -548,6 +565,11 @@ class Service:
                 accel.append(None)
         if not mask:
             return None
+        res = self.residuals
+        if res is not None:
+            if self._stand_samples:
+                res.add(gyro, accel)
+            gyro, accel = res.remove(gyro, accel)
         fusion = self.fusion
         assert fusion is not None
         fusion.hold = mask != (1 << len(samples)) - 1
@@ -555,8 +577,7 @@ class Service:
             g_b, a_b = fusion.fuse(gyro, accel)
         except NavError as exc:
             raise LoopError(f"fusion failed: {exc}") from exc
-        # With per-unit biases the fused rate is already clean of them.
-        bx, by, bz = (0.0, 0.0, 0.0) if ub else self.gyro_bias_b
+        bx, by, bz = self.gyro_bias_b
         cx, cy, cz = self.accel_bias_b
         return ((g_b[0] - bx, g_b[1] - by, g_b[2] - bz),
                 (a_b[0] - cx, a_b[1] - cy, a_b[2] - cz), mask)
@@ -630,6 +651,7 @@ class Service:
             except NavError as exc:
                 raise LoopError(f"aided filter failed: {exc}") from exc
             self.state = nav.states[0]
+            self._residuals_interval(bool(res.standing[0]))
             self._filter_biases()
             self._sigma = nav.sigma()[0]
             acted = int(res.acted[0])
