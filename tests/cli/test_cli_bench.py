@@ -2,6 +2,7 @@
 telemetry-log subprocess. Short runs only (the long scenarios are the bench command's job)."""
 
 import json
+import math
 
 import pytest
 
@@ -230,10 +231,17 @@ def test_the_documented_fault_examples_fall_inside_the_default_run():
         assert parse_fault_spec(spec, n_units=4).start_s < end_s, spec
 
 
-def test_a_dropped_unit_keeps_the_heading_when_each_units_gyro_bias_is_known(capsys):
-    # MPU-6050 turn-on biases of ~7 °/s per unit: with one fused bias removed at start-up,
-    # dropping a unit let its share leak through the held common mode (heading -66° after
-    # 30 s). With each unit's own bias removed, the three left stay clean.
+def test_a_dropped_unit_leaves_the_solution_within_2x_of_the_fault_free_run(capsys):
+    # MPU-6050 turn-on biases of degrees per second and tens of mg per unit: with one fused
+    # bias removed at start-up, dropping a unit let its share leak through (heading -66° and
+    # 2.7 km after 30 s; with per-unit gyro biases only, 25 m horizontal and 32 m vertical
+    # against 8 m and 0.8 m). With each unit's residuals held, the three left agree with the
+    # four; the fault-free twin is the same run without the fault.
     r = _bench(capsys, "--scenario", "straight", "--chip", "mpu6050", "--errors", "mpu6050",
-               "--calibrate", "--align-s", "10", "--duration", "40", "--fault", "3:dead@20")
-    assert abs(r["solutions"]["differential"]["final"]["heading_deg"]) < 0.5
+               "--calibrate", "--align-s", "10", "--duration", "40", "--fault", "3:dead@20",
+               "--misalign", "1:0.5:x")
+    got = r["solutions"]["differential"]["final"]
+    ref = r["solutions_without_faults"]["differential"]["final"]
+    assert abs(got["heading_deg"]) < 0.5
+    assert math.hypot(got["disp_e"], got["disp_n"]) < 2 * math.hypot(ref["disp_e"], ref["disp_n"])
+    assert abs(got["disp_u"]) < 2 * abs(ref["disp_u"])

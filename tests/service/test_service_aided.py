@@ -220,3 +220,20 @@ def test_without_aiding_kinds_the_loop_sends_pose_v1(list_writer: ListWriter):
     poses = [m for m in msgs if isinstance(m, Pose)]
     assert len(poses) == 120 and all(type(p) is Pose for p in poses)
     assert all(m.gated is None for m in msgs if isinstance(m, Status))
+
+
+def test_the_stand_before_driving_off_re_estimates_the_unit_residuals(aided_run):
+    # The alignment is the first stand; the navigator's stand after it (ZUPTs until the
+    # machine drives off) is the second, closed by the first moving interval.
+    _, svc, _, _, _ = aided_run
+    res = svc.residuals
+    assert res.updates == 2
+    stand_s = (res.weight - round(ALIGN_S * 100)) / 100
+    # (the stand seen lasts about a second into the drive-off: the odometer's first count
+    # comes only after the machine has crept a count's length)
+    assert STAND_S - ALIGN_S - 1.0 <= stand_s <= STAND_S - ALIGN_S + 2.0
+    # Held residuals are residuals: they sum to zero in unit and in body axes.
+    rot = np.array(svc.array.rotations)
+    for e in (np.array(res.gyro), np.array(res.accel)):
+        assert np.abs(e.sum(axis=0)).max() < 1e-12
+        assert np.abs(np.einsum("nji,nj->i", rot, e)).max() < 1e-12
