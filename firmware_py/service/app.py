@@ -7,8 +7,9 @@ register-level fakes), ``clock`` (``SystemClock`` or ``VirtualClock``), ``writer
 ``notifier`` (sd_notify or a no-op) and ``monitor`` (unit integrity; presence by default).
 
 One cycle (SPEC §3–§4), one method per stage: ``_read`` every unit → ``_check`` (the monitor
-decides which samples are usable) → ``_fuse`` (the common-mode estimate is held while any unit
-is excluded) → ``_navigate`` (strapdown step, ZUPT) → ``_publish`` (pose frame to the writer;
+decides which samples are usable) → ``_fuse`` (each unit's held residual removed, see
+``nav.fusion.UnitResiduals``; the common-mode estimate is held while any unit is excluded) →
+``_navigate`` (strapdown step, ZUPT) → ``_publish`` (pose frame to the writer;
 once a second a status frame and ``STATUS=`` text; ``WATCHDOG=1``). The watchdog ping comes
 from the loop itself, so a stalled loop stops pinging and systemd restarts the service.
 
@@ -371,7 +372,8 @@ class Service:
                 f" deg ({'levelled' if cfg.alignment.static_s > 0 else 'configured'}), units "
                 f"{n_ok}/{len(cfg.units)}, gyro bias "
                 f"{tuple(round(math.degrees(b) * 3600, 2) for b in self.gyro_bias_b)} deg/h, "
-                f"accel bias {tuple(round(c / 9.80665e-3, 3) for c in self.accel_bias_b)} mg")
+                f"accel bias {tuple(round(c / 9.80665e-3, 3) for c in self.accel_bias_b)} mg"
+                f"{self._residuals_text()}")
         self.send_event("aligned", None, text)
         self.notifier.ready(f"aligned; navigating from {math.degrees(st.lat_rad):.6f}, "
                             f"{math.degrees(st.lon_rad):.6f}")
@@ -484,6 +486,17 @@ class Service:
                         "not estimated (a unit dropping out shifts the fused solution by its "
                         "share)", RESIDUAL_MIN_STAND_S)
         self._stand_samples = self.aiding is not None and self.odometer is not None
+
+    def _residuals_text(self) -> str:
+        """For the ``aligned`` event: the largest per-unit residual (what a dropout of that
+        unit would have shifted the rest by, times N − 1), or nothing when none is held."""
+        res = self.residuals
+        if res is None or not res.updates:
+            return ""
+        g = max(math.hypot(*e) for e in res.gyro)
+        a = max(math.hypot(*e) for e in res.accel)
+        return (f", unit residuals up to {math.degrees(g) * 3600:.1f} deg/h and "
+                f"{a / 9.80665e-3:.2f} mg")
 
     def _residuals_interval(self, standing: bool) -> None:
         """One filter interval ended, standing or not (the navigator's decision): a stand that
