@@ -406,13 +406,14 @@ class UnitResiduals:
     mode ``c`` (``Fusion``'s held estimate) and the residual ``e_k`` held here. The residuals
     never reach the all-present fused output, but when unit j drops out the others' mean moves
     by ``−R_jᵀ e_j / (N − 1)``: for MPU-6050s (turn-on biases of degrees per second and tens
-    of mg per unit) tens of degrees of heading and tens of metres in a minute. With the residuals removed the
-    three left agree with the four. Individual accelerometer biases are not observable from the
-    array alone (only ``b̄ + c`` and ``e_k`` are); the residual is exactly the part a dropout
-    needs. The same form serves the gyros: at rest each unit's gyro bias against the Earth rate
-    is observable, but its ``b̄`` part belongs to the fused solution (the filter re-estimates
-    it at every stop), so only ``e_k`` is re-estimated here and neither the filter's
-    fused-bias state nor ``c`` is disturbed.
+    of mg per unit) tens of degrees of heading and tens of metres in a minute. With the
+    residuals removed the three left agree with the four. Individual accelerometer biases are
+    not observable from the array alone (``c`` and ``e_k`` are; ``b̄`` cannot be told from the
+    specific force itself); the residual is exactly the part a dropout needs. The same form
+    serves the gyros: at rest each unit's whole gyro bias against the Earth rate is observable,
+    but its ``b̄`` part belongs to the fused solution (the aided filter re-estimates it at every
+    stop), so only ``e_k`` is re-estimated here and neither the filter's fused-bias state nor
+    ``c`` is disturbed.
 
     Per stand only cycles with every unit usable count (the residual is that of the
     all-present solution; ``add`` ignores the others); a stand with fewer than ``min_samples``
