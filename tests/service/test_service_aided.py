@@ -250,3 +250,20 @@ def test_a_stuck_odometer_is_excluded_and_readmitted_with_events():
     out = [p for p in poses if t_out < p.t_ms / 1000.0 < t_back]
     assert out and not any(aiding_acted(p.flags) & ACT_ODOMETER for p in out)
     assert out[-1].sd_h_m > 2.0 * out[0].sd_h_m
+
+
+def test_the_stand_before_driving_off_re_estimates_the_unit_residuals(aided_run):
+    # The alignment is the first stand; the navigator's stand after it (ZUPTs until the
+    # machine drives off) is the second, closed by the first moving interval.
+    _, svc, _, _, _ = aided_run
+    res = svc.residuals
+    assert res.updates == 2
+    stand_s = (res.weight - round(ALIGN_S * 100)) / 100
+    # (the stand seen lasts about a second into the drive-off: the odometer's first count
+    # comes only after the machine has crept a count's length)
+    assert STAND_S - ALIGN_S - 1.0 <= stand_s <= STAND_S - ALIGN_S + 2.0
+    # Held residuals are residuals: they sum to zero in unit and in body axes.
+    rot = np.array(svc.array.rotations)
+    for e in (np.array(res.gyro), np.array(res.accel)):
+        assert np.abs(e.sum(axis=0)).max() < 1e-12
+        assert np.abs(np.einsum("nji,nj->i", rot, e)).max() < 1e-12
