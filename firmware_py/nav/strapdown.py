@@ -59,6 +59,23 @@ _W = earth.OMEGA_IE_RPS
 # up to ~40 (2-core x86_64).
 LOOP_MAX_RUNS = 16
 
+# ``integrate_many``'s stacked quaternion product a ⊗ b = Σ_j a_j·(_QSIGN[j] ⊙ b[_QPERM[j]]).
+_QPERM = np.array([[0, 1, 2, 3], [1, 0, 3, 2], [2, 3, 0, 1], [3, 2, 1, 0]])
+_QSIGN = np.array([[1.0, 1.0, 1.0, 1.0], [-1.0, 1.0, -1.0, 1.0], [-1.0, 1.0, 1.0, -1.0],
+                   [-1.0, -1.0, 1.0, 1.0]])[:, :, None]
+# C_b^n's diagonal signs of q1², q2², q3² per row, and its off-diagonal pairs q_a ± q_b
+# (flat indices into the 4×4 products q_i q_j) in the order of ``_advance``'s ne, nn, nu.
+_D1 = np.array([1.0, -1.0, -1.0])[:, None]
+_D2 = np.array([-1.0, 1.0, -1.0])[:, None]
+_D3 = np.array([-1.0, -1.0, 1.0])[:, None]
+_OD_A = np.array([6, 6, 7, 7, 11, 11])  # q1q2 q1q2 q1q3 | q1q3 q2q3 q2q3
+_OD_B = np.array([3, 3, 2, 2, 1, 1])  # q0q3 q0q3 q0q2 | q0q2 q0q1 q0q1
+_OD_S = np.array([-1.0, 1.0, -1.0, 1.0, -1.0, 1.0])[:, None]
+_QPERM_N, _QSIGN_N = _QPERM[1:], _QSIGN[1:]  # the terms of q(−ζ) after its scalar part
+_P1, _P2 = np.array([1, 2, 0]), np.array([2, 0, 1])  # a × b = a[_P1]·b[_P2] − a[_P2]·b[_P1]
+_B12 = np.array([1, 0, 0, 2, 2, 1])  # Δv_b components the off-diagonal pairs multiply
+_LLH = np.array([1, 0, 2])  # N, E, U increments to latitude, longitude, height
+
 
 @dataclass(frozen=True, slots=True)
 class NavState:
@@ -378,24 +395,60 @@ def integrate_many(
     phi = dth + k12 * np.cross(gp, g)
     dvb = dv + 0.5 * np.cross(dth, dv) + k12 * (np.cross(gp, a) - np.cross(g, ap))
     qb = att.quat_from_rotvec_array(phi)  # (R, K, 4)
-    # Component arrays of shape (K, R): the time loop below does (R,)-wide scalar arithmetic,
-    # term for term the formulas of ``_advance``.
-    b0, b1, b2, b3 = (np.ascontiguousarray(qb[:, :, j].T) for j in range(4))
-    ux, uy, uz = (np.ascontiguousarray(dvb[:, :, j].T) for j in range(3))
+    # The loop below does (R,)-wide arithmetic, term for term the formulas of ``_advance``.
+    # Its cost is numpy's per-call overhead, so components that take the same operation are
+    # stacked ((3, R), (4, R)), results go into buffers whose row views are made once, and
+    # every operation keeps ``_advance``'s order of evaluation (x − y as x + (−y), exact; x +
+    # (−0.0) is x): the results are bit for bit those of the same loop over components.
+    # ``q ⊗ b`` for the body increment b is Σ_j q_j·(the signed permutation j of b), the
+    # permutations formed here for every sample: (K, 4, 4, R).
+    qperm = np.ascontiguousarray(qb.transpose(1, 2, 0)[:, _QPERM] * _QSIGN[None])
+    bd = np.ascontiguousarray(dvb.transpose(1, 2, 0))  # (K, 3, R): Δv_b x, y, z
+    b12 = np.ascontiguousarray(bd[:, _B12])  # (K, 6, R): the DCM off-diagonals' factors
 
-    q0, q1, q2, q3 = np.array([s.q for s in states], dtype=float).T
-    ve, vn, vu = np.array([s.v_enu for s in states], dtype=float).T
-    lat = np.array([s.lat_rad for s in states], dtype=float)
-    lon = np.array([s.lon_rad for s in states], dtype=float)
-    hgt = np.array([s.h_m for s in states], dtype=float)
-    de, dn, du = np.array([s.d_enu for s in states], dtype=float).T
-    out = np.empty((13, k + 1, r))  # q0..q3, v E N U, lat, lon, h, d E N U
-    out[:, 0] = (q0, q1, q2, q3, ve, vn, vu, lat, lon, hgt, de, dn, du)
+    out_q = np.empty((k + 1, 4, r))
+    out_v = np.empty((k + 1, 3, r))
+    out_p = np.empty((k + 1, 3, r))  # lat, lon, h
+    out_d = np.empty((k + 1, 3, r))
+    q = np.array([s.q for s in states], dtype=float).T.copy()  # (4, R)
+    qcol = q[:, None]
+    qrow = q[None]
+    nvv = np.empty((2, 3, r))  # C_b^n Δv_b (then its ζ correction) | the velocity
+    nv, v = nvv
+    v[...] = np.array([s.v_enu for s in states], dtype=float).T
+    ve, vn = v[0], v[1]
+    pos = np.array([[s.lat_rad for s in states], [s.lon_rad for s in states],
+                    [s.h_m for s in states]], dtype=float)
+    lat, hgt = pos[0], pos[2]
+    d = np.array([s.d_enu for s in states], dtype=float).T.copy()
+    out_q[0], out_v[0], out_p[0], out_d[0] = q, v, pos, d
     hT = 0.5 * T
+    TT = T * T
     one_e2 = 1.0 - _E2
     ge, ks = earth.GAMMA_E_MPS2, earth.K_SOMIGLIANA
     gc1, gc2, gc3 = 2.0 / _A, 1.0 + earth.F + earth.M_GRAV, 2.0 * earth.F
     gc4 = 3.0 / _A**2
+    zc = np.empty((2, 3, r))  # ζ/T = ω_in^n | 2ω_ie^n + ω_en^n
+    z, c = zc
+    z0, z1, z2 = z
+    ie = np.full((3, r), -0.0)  # ω_ie^n: 0, Ω cos L, Ω sin L
+    ie1, ie2 = ie[1], ie[2]
+    zsq = np.empty((3, r))
+    zs0, zs1, zs2 = zsq
+    pqb = np.empty((4, 4, r))  # q_i q_j
+    pq = pqb.reshape(16, r)
+    pq0, pq5, pq10, pq15 = pq[0], pq[5], pq[10], pq[15]
+    y = np.empty((6, r))
+    y_a, y_b = y[:3], y[3:]
+    tq = np.empty((4, 4, r))
+    tq0, tq1, tq2, tq3 = tq
+    rq = np.empty((4, r))
+    tn = np.empty((3, 4, r))
+    tn0, tn1, tn2 = tn
+    sq2 = np.empty((4, r))
+    sq20, sq21, sq22, sq23 = sq2
+    den = np.ones((3, r))  # lat, lon, h increments' divisors: R_M + h, (R_N + h) cos L, 1
+    den0, den1 = den[0], den[1]
     for i in range(k):
         sl = np.sin(lat)
         cl = np.cos(lat)
@@ -405,33 +458,36 @@ def integrate_many(
         r_n = _A / sw
         rmh = r_n * one_e2 / w2 + hgt
         rnh = r_n + hgt
-        ie_n = _W * cl
-        ie_u = _W * sl
+        np.multiply(_W, cl, out=ie1)
+        np.multiply(_W, sl, out=ie2)
         en_n = ve / rnh
-        zx = -vn / rmh  # ω_in^n components (rad/s); ζ = ω_in^n T
-        zy = ie_n + en_n
-        zz = ie_u + en_n * sl / cl
-        cy = zy + ie_n
-        cz = zz + ie_u
+        np.divide(-vn, rmh, out=z0)
+        np.add(ie1, en_n, out=z1)
+        np.add(ie2, en_n * sl / cl, out=z2)
+        np.add(z, ie, out=c)
         grav = ge * (1.0 + ks * s2) / sw * (1.0 - gc1 * (gc2 - gc3 * s2) * hgt + gc4 * hgt * hgt)
 
-        q00, q11, q22, q33 = q0 * q0, q1 * q1, q2 * q2, q3 * q3
-        q01, q02, q03 = q0 * q1, q0 * q2, q0 * q3
-        q12, q13, q23 = q1 * q2, q1 * q3, q2 * q3
-        bx, by, bz = ux[i], uy[i], uz[i]
-        ne = (q00 + q11 - q22 - q33) * bx + 2.0 * ((q12 - q03) * by + (q13 + q02) * bz)
-        nn = (q00 - q11 + q22 - q33) * by + 2.0 * ((q12 + q03) * bx + (q23 - q01) * bz)
-        nu = (q00 - q11 - q22 + q33) * bz + 2.0 * ((q13 - q02) * bx + (q23 + q01) * by)
-        ve1 = ve + (ne - hT * (zy * nu - zz * nn)) - T * (cy * vu - cz * vn)
-        vn1 = vn + (nn - hT * (zz * ne - zx * nu)) - T * (cz * ve - zx * vu)
-        vu1 = vu + (nu - hT * (zx * nn - zy * ne)) - T * (zx * vn - cy * ve + grav)
+        # C_b^n Δv_b: diagonal ((q0² ± q1²) ± q2²) ± q3², off-diagonals q_i q_j ± q_k q_l.
+        np.multiply(qcol, qrow, out=pqb)
+        od = pq.take(_OD_A, 0)
+        od += _OD_S * pq.take(_OD_B, 0)
+        np.multiply(od, b12[i], out=y)
+        np.multiply(((pq0 + _D1 * pq5) + _D2 * pq10) + _D3 * pq15, bd[i], out=nv)
+        nv += 2.0 * (y_a + y_b)
+        # ζ × (C Δv) and the Coriolis term (2ω_ie + ω_en) × v, both at once.
+        cc = zc.take(_P1, 1) * nvv.take(_P2, 1) - zc.take(_P2, 1) * nvv.take(_P1, 1)
+        cr, cv = cc
+        cv[2] += grav
+        v1 = (v + (nv - hT * cr)) - T * cv
 
-        a0, a1, a2, a3 = b0[i], b1[i], b2[i], b3[i]
-        r0 = q0 * a0 - q1 * a1 - q2 * a2 - q3 * a3
-        r1 = q0 * a1 + q1 * a0 + q2 * a3 - q3 * a2
-        r2 = q0 * a2 - q1 * a3 + q2 * a0 + q3 * a1
-        r3 = q0 * a3 + q1 * a2 - q2 * a1 + q3 * a0
-        ang2 = (zx * zx + zy * zy + zz * zz) * (T * T)
+        # q(−ζ) ⊗ (q ⊗ q(φ)), normalised.
+        np.multiply(qcol, qperm[i], out=tq)
+        np.add(tq0, tq1, out=rq)
+        rq += tq2
+        rq += tq3
+        np.multiply(z, z, out=zsq)
+        ang2 = (zs0 + zs1) + zs2
+        ang2 *= TT
         if ang2.max() < 1e-6:
             # |ζ| < 1e-3 rad (always, for a ground vehicle): series exact to double precision.
             n0 = 1.0 - ang2 * (0.125 - ang2 / 384.0)
@@ -440,27 +496,32 @@ def integrate_many(
             ang = np.sqrt(ang2)
             n0 = np.cos(0.5 * ang)
             sn_ = -T * np.sin(0.5 * ang) / np.where(ang > 0, ang, 1.0)
-        n1, n2, n3 = sn_ * zx, sn_ * zy, sn_ * zz
-        s0 = n0 * r0 - n1 * r1 - n2 * r2 - n3 * r3
-        s1 = n0 * r1 + n1 * r0 + n2 * r3 - n3 * r2
-        s2q = n0 * r2 - n1 * r3 + n2 * r0 + n3 * r1
-        s3 = n0 * r3 + n1 * r2 - n2 * r1 + n3 * r0
-        inv = 1.0 / np.sqrt(s0 * s0 + s1 * s1 + s2q * s2q + s3 * s3)
-        q0, q1, q2, q3 = s0 * inv, s1 * inv, s2q * inv, s3 * inv
+        rp = rq.take(_QPERM_N, 0)
+        rp *= _QSIGN_N
+        np.multiply((sn_ * z)[:, None], rp, out=tn)
+        sq = n0 * rq
+        sq += tn0
+        sq += tn1
+        sq += tn2
+        np.multiply(sq, sq, out=sq2)
+        np.multiply(sq, 1.0 / np.sqrt(((sq20 + sq21) + sq22) + sq23), out=q)
 
-        me, mn, mu = hT * (ve + ve1), hT * (vn + vn1), hT * (vu + vu1)
-        lat = lat + mn / rmh
-        lon = lon + me / (rnh * cl)
-        hgt = hgt + mu
-        de, dn, du = de + me, dn + mn, du + mu
-        ve, vn, vu = ve1, vn1, vu1
-        out[:, i + 1] = (q0, q1, q2, q3, ve, vn, vu, lat, lon, hgt, de, dn, du)
+        m = hT * (v + v1)
+        den0[...] = rmh
+        np.multiply(rnh, cl, out=den1)
+        pos += m.take(_LLH, 0) / den
+        d += m
+        v[...] = v1
+        out_q[i + 1] = q
+        out_v[i + 1] = v
+        out_p[i + 1] = pos
+        out_d[i + 1] = d
     return NavHistory(
         t_s=states[0].t_s + T * np.arange(k + 1),
-        q=np.ascontiguousarray(out[0:4].transpose(2, 1, 0)),
-        v_enu=np.ascontiguousarray(out[4:7].transpose(2, 1, 0)),
-        lat_rad=np.ascontiguousarray(out[7].T),
-        lon_rad=np.ascontiguousarray(out[8].T),
-        h_m=np.ascontiguousarray(out[9].T),
-        d_enu=np.ascontiguousarray(out[10:13].transpose(2, 1, 0)),
+        q=np.ascontiguousarray(out_q.transpose(2, 0, 1)),
+        v_enu=np.ascontiguousarray(out_v.transpose(2, 0, 1)),
+        lat_rad=np.ascontiguousarray(out_p[:, 0].T),
+        lon_rad=np.ascontiguousarray(out_p[:, 1].T),
+        h_m=np.ascontiguousarray(out_p[:, 2].T),
+        d_enu=np.ascontiguousarray(out_d.transpose(2, 0, 1)),
     )
