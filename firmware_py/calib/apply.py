@@ -12,19 +12,25 @@ from hal.sample import ImuSample
 
 def correct_sample(s: ImuSample, c: UnitCorrection) -> ImuSample:
     """The sample with its unit's correction applied, in the configured unit axes."""
-    gx, gy, gz = s.gyro_rps
-    ax, ay, az = s.accel_mps2
+    g, a = correct(s.gyro_rps, s.accel_mps2, c)
+    return ImuSample(s.t_ns, g, a, s.temp_c, s.flags, s.diag_stat, s.mag_gauss, s.pressure_mbar)
+
+
+def correct(gyro: Sequence[Any], accel: Sequence[Any], c: UnitCorrection) -> tuple[Any, Any]:
+    """(gyro, accel) components (x, y, z) corrected: ``G·(ω − β)``, ``C·(f − b)``. Plain
+    floats for a sample; equally numpy arrays of samples (the simulator), element by element
+    the same arithmetic."""
+    gx, gy, gz = gyro
+    ax, ay, az = accel
     bx, by, bz = c.gyro_bias
     gx, gy, gz = gx - bx, gy - by, gz - bz
     bx, by, bz = c.accel_bias
     ax, ay, az = ax - bx, ay - by, az - bz
     (g0, g1, g2), (g3, g4, g5), (g6, g7, g8) = c.gyro_matrix
     (a0, a1, a2), (a3, a4, a5), (a6, a7, a8) = c.accel_matrix
-    return ImuSample(
-        s.t_ns,
+    return (
         (g0 * gx + g1 * gy + g2 * gz, g3 * gx + g4 * gy + g5 * gz, g6 * gx + g7 * gy + g8 * gz),
         (a0 * ax + a1 * ay + a2 * az, a3 * ax + a4 * ay + a5 * az, a6 * ax + a7 * ay + a8 * az),
-        s.temp_c, s.flags, s.diag_stat, s.mag_gauss, s.pressure_mbar,
     )
 
 

@@ -143,6 +143,12 @@ def load(path: str | Path) -> CalibrationFile:
         raise CalibError(f"{p}: cannot read: {exc}") from None
     except tomllib.TOMLDecodeError as exc:
         raise CalibError(f"{p}: not valid TOML: {exc}") from None
+    return parse(data, p)
+
+
+def parse(data: dict, p: str) -> CalibrationFile:
+    """A calibration file's content (``load``'s TOML, or ``document``'s dict) checked; ``p``
+    names it in the errors."""
     head = data.get("calibration")
     if not isinstance(head, dict):
         raise _fail(p, "calibration", "missing table (not a calibration file?)")

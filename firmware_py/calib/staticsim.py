@@ -145,12 +145,16 @@ class MultiPositionSim:
     accel_session_bias: np.ndarray
 
 
-def multiposition(preset: str | sim_errors.ErrorPreset, ups: np.ndarray, seconds: float, nominal_rotations: np.ndarray,
-                  true_rotations: np.ndarray, rate_hz: float = 100.0, seed: int = 0,
-                  lat_deg: float = LAT_DEG, quantise: bool = True) -> MultiPositionSim:
+def multiposition(preset: str | sim_errors.ErrorPreset, ups: np.ndarray, seconds: float,
+                  nominal_rotations: np.ndarray, true_rotations: np.ndarray,
+                  rate_hz: float = 100.0, seed: int | list[int] = 0,
+                  lat_deg: float = LAT_DEG, quantise: bool = True,
+                  constants: tuple | None = None) -> MultiPositionSim:
     """A calibration session: the plate still ``seconds`` at each body-up direction (random
     heading), one continuous record through the preset (so every position shares the units'
-    constants and the bias instability runs on), reduced to per-position means."""
+    constants and the bias instability runs on), reduced to per-position means.
+    ``constants``: the units' (gyro, accel) ``UnitConstants`` when they are units an earlier
+    simulation drew (``errors.apply_detailed``), else drawn here."""
     from firmware_py.calib.calibrate import Position
 
     rng = np.random.default_rng(seed)
@@ -163,7 +167,7 @@ def multiposition(preset: str | sim_errors.ErrorPreset, ups: np.ndarray, seconds
         as_.append(a)
     g_all, a_all = np.concatenate(gs, axis=1), np.concatenate(as_, axis=1)
     g_out, a_out, gc, ac = sim_errors.apply_detailed(g_all, a_all, preset, rng, rate_hz,
-                                                       quantise)
+                                                       quantise, constants)
     positions = []
     for i in range(len(ups)):
         sl = slice(i * n, (i + 1) * n)

@@ -24,6 +24,10 @@ from firmware_py.sim import errors as sim_errors
 from firmware_py.sim import odometer as sim_odometer
 
 SOLUTIONS = ("original", "differential")
+# The bench calibration (``calibrated``): 12 positions of 30 s (issue 15's session), its own
+# random stream per seed beside the run's.
+CAL_POSITION_S = 30.0
+_CAL_STREAM = 15
 # The simulated machine has no sideways or vertical motion at its reference point at all; the
 # constraint's sd only covers what the linearisation leaves (a real rack: 0.02–0.1 m/s).
 NHC_SD_MPS = 0.002
@@ -107,6 +111,7 @@ class _Job:
     odo_scale_sd: float | None
     layout: tuple | None
     true_layout: tuple | None
+    calibrated: bool = False
 
 
 def run(
@@ -128,6 +133,7 @@ def run(
     layout: tuple | None = None,
     true_layout: tuple | None = None,
     workers: int | None = None,
+    calibrated: bool = False,
 ) -> AidedResult:
     """Monte Carlo of the aided solution(s). Raises ``AidedSimError`` and the scenario's,
     preset's and filter's own errors for bad input.
@@ -135,6 +141,10 @@ def run(
     Each seed draws the sensor errors, the odometer's, the survey's heading error and the
     face ends' survey errors. The solutions run in parallel processes (``workers``, default
     one per solution up to the CPU count); each batches all its runs in one navigator.
+    ``calibrated``: the units were calibrated on the bench first (a simulated 12-position
+    session of the same units: their true mountings and constant errors, a record of its
+    own) and the calibration is applied to their samples before fusion, as the service
+    applies its ``[calibration] file``.
     """
     if runs < 1:
         raise AidedSimError(f"runs must be ≥ 1, got {runs}")
@@ -146,7 +156,7 @@ def run(
     jobs = [
         _Job(scenario, preset, name, runs, seed, frozenset(kinds), odo_model, heading_sd_deg,
              align_s, fix_sd_m, nhc_sd_mps, rate_hz, static_lead_s, odo_scale_sd, layout,
-             true_layout)
+             true_layout, calibrated)
         for name in solutions
     ]
     n_workers = min(len(jobs), workers or os.cpu_count() or 1)
@@ -215,7 +225,9 @@ def _solve(job: _Job) -> tuple:
     heading0 = float(truth.angles_deg()[0, 0])
     for k in range(job.runs):
         rng = np.random.default_rng(job.seed + k)
-        g, a = sim_errors.apply(ideal_g, ideal_a, model, rng, rate_hz)
+        g, a, g_units, a_units = sim_errors.apply_detailed(ideal_g, ideal_a, model, rng, rate_hz)
+        if job.calibrated:
+            g, a = _calibrated(g, a, job.preset, (g_units, a_units), t_rot, rot, job.seed + k)
         odo_runs.append(sim_odometer.measure(truth, odo_model, rng))
         heading = heading0 + job.heading_sd_deg * rng.standard_normal()
         surveyed.append(ends_true + job.fix_sd_m * rng.standard_normal(ends_true.shape))
@@ -256,6 +268,28 @@ def _solve(job: _Job) -> tuple:
     true_odo = sim_odometer.true_distance(truth, odo_model.lever_arm_m)
     odo_err = ch - (true_odo[idx] - true_odo[i0])[None, :]
     return truth.t_s[idx], err, sigma, odo_err, nav.counts, nav.scale.copy()
+
+
+def _calibrated(
+    g: np.ndarray, a: np.ndarray, preset: str, units: tuple, true_rot: np.ndarray,
+    rot: np.ndarray, seed: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The units' samples (U, N, 3) corrected by a bench calibration of the same units."""
+    from firmware_py.calib import apply, calfile, calibrate, guide, staticsim
+
+    ups = np.array([f[1] for f in guide.FACES])
+    sess = staticsim.multiposition(preset, ups, CAL_POSITION_S, rot, true_rot,
+                                   seed=[_CAL_STREAM, seed], constants=units)
+    cal = calibrate.calibrate(sess.positions, rot, sess.lat_deg)
+    names = [f"unit{k + 1}" for k in range(len(rot))]
+    doc = calfile.document(cal, names, [preset] * len(rot), [None] * len(rot), "simulated")
+    corr = calfile.parse(doc, "simulated bench calibration").units
+    out_g, out_a = np.empty_like(g), np.empty_like(a)
+    for k, c in enumerate(corr):
+        gk, ak = apply.correct(g[k].T, a[k].T, c)
+        out_g[k] = np.stack(gk, axis=-1)
+        out_a[k] = np.stack(ak, axis=-1)
+    return out_g, out_a
 
 
 def _face_ends(truth: scenarios.Trajectory, sd_m: float) -> tuple[aided.FaceEnd, ...]:

@@ -92,6 +92,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="stand still this long first: remove each unit's gyro bias, level pitch and roll",
     )
     parser.add_argument(
+        "--calibrated",
+        action="store_true",
+        help="with --aiding: calibrate the units on the bench first (a simulated 12-position "
+        "calibration of the same units, docs/CALIBRATION.md) and apply it to their samples "
+        "before fusion, as the service applies its [calibration] file",
+    )
+    parser.add_argument(
         "--passes",
         type=int,
         metavar="N",
@@ -249,6 +256,8 @@ def run(args: argparse.Namespace) -> int:
         true_layout = evaluate.misaligned(true_layout or layout, k, deg, axis)
     if args.aiding is not None:
         return _run_aided(args, true_layout)
+    if args.calibrated:
+        return _usage("--calibrated applies to --aiding only (use --calibrate SECONDS here)")
     if args.plot:
         try:
             _check_matplotlib()
@@ -307,10 +316,14 @@ def _run_aided(args: argparse.Namespace, true_layout: tuple | None) -> int:
         res = sim_aided.run(
             args.scenario, args.errors, runs=args.runs, seed=args.seed, kinds=kinds,
             odometer=args.odometer, heading_sd_deg=args.heading_sd, fix_sd_m=args.face_end_sd,
-            true_layout=true_layout,
+            true_layout=true_layout, calibrated=args.calibrated,
         )
     except sim_aided.AidedSimError as exc:
         return _usage(str(exc))
     obj = sim_aided.summary(res)
+    if args.misalign:
+        obj["misalign"] = list(args.misalign)
+    if args.calibrated:
+        obj["calibrated"] = True
     print(json.dumps(obj) if args.json else sim_aided.format_summary(obj))
     return 0

@@ -172,18 +172,21 @@ def gauss_markov(
     c = sigma * math.sqrt(max(0.0, 1.0 - phi * phi))
     lead = shape[0]
     rest = shape[1:]
-    out = np.empty((lead, n, *rest))
     x = rng.standard_normal((lead, *rest)) * sigma
-    e = rng.standard_normal((lead, n, *rest)) * c
+    out = rng.standard_normal((lead, n, *rest))
+    out *= c  # the innovations e_j, then (in place, blocks of at most 50·τ) the process
     block = max(1, int(50.0 * tau_s / dt_s))
+    bshape = (1, -1) + (1,) * len(rest)
     for start in range(0, n, block):
         stop = min(n, start + block)
         j = np.arange(stop - start, dtype=float)
-        pw = phi**j  # φ^j
-        bshape = (1, -1) + (1,) * len(rest)
+        pw = (phi**j).reshape(bshape)  # φ^j
         # x_j (j from 0 in block, x_0 = φ·x_prev + e_0): x_j = φ^(j+1) x_prev + Σ_{i≤j} φ^(j−i) e_i
-        scaled = np.cumsum(e[:, start:stop] / pw.reshape(bshape), axis=1)
-        out[:, start:stop] = (phi * pw).reshape(bshape) * x[:, None] + pw.reshape(bshape) * scaled
+        e = out[:, start:stop]
+        e /= pw
+        np.cumsum(e, axis=1, out=e)
+        e *= pw
+        e += (phi * pw) * x[:, None]
         x = out[:, stop - 1]
     return out
 
@@ -202,28 +205,46 @@ class UnitConstants:
 
 
 def _apply_one(
-    x: np.ndarray, m: SensorModel, rng: np.random.Generator, rate_hz: float, quantise: bool
+    x: np.ndarray, m: SensorModel, rng: np.random.Generator, rate_hz: float, quantise: bool,
+    consts: UnitConstants | None = None,
 ) -> tuple[np.ndarray, UnitConstants]:
     units, n, _ = x.shape
-    scale = 1.0 + m.scale_sigma * rng.standard_normal((units, 1, 3))
-    bias = np.asarray(m.bias_sigma) * rng.standard_normal((units, 1, 3))
-    mis = np.broadcast_to(np.eye(3), (units, 3, 3)).copy()
-    if m.misalignment_sigma > 0.0:  # drawn only then: runs without it keep their random stream
-        off = ~np.eye(3, dtype=bool)
-        mis[:, off] += m.misalignment_sigma * rng.standard_normal((units, 6))
+    if consts is None:
+        scale = 1.0 + m.scale_sigma * rng.standard_normal((units, 1, 3))
+        bias = np.asarray(m.bias_sigma) * rng.standard_normal((units, 1, 3))
+        mis = np.broadcast_to(np.eye(3), (units, 3, 3)).copy()
+        if m.misalignment_sigma > 0.0:  # drawn only then: runs without it keep their stream
+            off = ~np.eye(3, dtype=bool)
+            mis[:, off] += m.misalignment_sigma * rng.standard_normal((units, 6))
+        turn = m.misalignment_sigma > 0.0
+    else:
+        if consts.scale.shape != (units, 3):
+            raise PresetError(f"constants for {len(consts.scale)} units, data has {units}")
+        scale = consts.scale[:, None, :]
+        bias = consts.bias[:, None, :]
+        mis = consts.misalignment
+        turn = bool(np.any(mis != np.eye(3)))
+    if turn:
         x = np.einsum("uij,unj->uni", mis, x)
-    y = x * scale + np.asarray(m.drift) + bias
+    y = x * scale  # the terms added in place, in the order of the model
+    y += np.asarray(m.drift)
+    y += bias
     if m.instability_sigma > 0.0:
-        y = y + gauss_markov(
+        y += gauss_markov(
             rng, (units, 3), n, m.instability_sigma, m.instability_tau_s, 1.0 / rate_hz
         )
     if m.noise_density > 0.0:
-        y = y + m.noise_density * math.sqrt(rate_hz) * rng.standard_normal(x.shape)
+        w = rng.standard_normal(x.shape)
+        w *= m.noise_density * math.sqrt(rate_hz)
+        y += w
+        del w
     if quantise:
         if m.full_scale is not None:
-            y = np.clip(y, -m.full_scale, m.full_scale)
+            np.clip(y, -m.full_scale, m.full_scale, out=y)
         if m.lsb is not None:
-            y = np.round(y / m.lsb) * m.lsb
+            y /= m.lsb
+            np.round(y, out=y)
+            y *= m.lsb
     consts = UnitConstants(scale[:, 0, :].copy(), bias[:, 0, :].copy(), mis)
     return y, consts
 
@@ -253,8 +274,12 @@ def apply_detailed(
     rng: np.random.Generator,
     rate_hz: float,
     quantise: bool = True,
+    constants: tuple[UnitConstants, UnitConstants] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, UnitConstants, UnitConstants]:
-    """``apply``, also returning the per-unit constants drawn (gyro's, then accel's)."""
+    """``apply``, also returning the per-unit constants drawn (gyro's, then accel's).
+
+    ``constants`` (gyro's, accel's): the same units again (another record of the units an
+    earlier call drew); only the time-varying errors are drawn then."""
     p = get_preset(preset) if isinstance(preset, str) else preset
     g = np.asarray(gyro, dtype=float)
     a = np.asarray(accel, dtype=float)
@@ -262,6 +287,7 @@ def apply_detailed(
         raise PresetError(f"gyro and accel must both be (units, N, 3); got {g.shape} and {a.shape}")
     if not rate_hz > 0.0:
         raise PresetError(f"rate_hz must be > 0, got {rate_hz}")
-    g_out, g_consts = _apply_one(g, p.gyro, rng, rate_hz, quantise)
-    a_out, a_consts = _apply_one(a, p.accel, rng, rate_hz, quantise)
+    gc, ac = (None, None) if constants is None else constants
+    g_out, g_consts = _apply_one(g, p.gyro, rng, rate_hz, quantise, gc)
+    a_out, a_consts = _apply_one(a, p.accel, rng, rate_hz, quantise, ac)
     return g_out, a_out, g_consts, a_consts

@@ -80,6 +80,42 @@ def test_simulate_aiding_table_and_json(capsys) -> None:
     assert "moves within the first" in capsys.readouterr().err
 
 
+def test_bench_calibration_takes_out_a_units_mounting_error() -> None:
+    # Unit 1 turned 0.5° about z against its configured mounting, perfect sensors. Gravity
+    # fixes the mountings only up to one common rotation; the calibration's gauge is the
+    # plate's mean frame, so every corrected unit reads the body vector turned by the chordal
+    # mean Q of the four mountings' errors: R_z(−φ), tan φ = sin 0.5° / (cos 0.5° + 3).
+    from firmware_py.nav import fusion
+    from firmware_py.sim import errors, evaluate
+
+    rot = np.asarray(fusion.paper_layout()[0])
+    true_rot, _ = evaluate.misaligned(fusion.paper_layout(), 0, 0.5, "z")
+    rng = np.random.default_rng(3)
+    w = rng.normal(0.0, 0.1, (40, 3))
+    f = rng.normal(0.0, 1.0, (40, 3)) + [0.0, 0.0, 9.8]
+    g = np.einsum("uij,nj->uni", true_rot, w)
+    a = np.einsum("uij,nj->uni", true_rot, f)
+    _, _, gc, ac = errors.apply_detailed(g, a, "none", rng, 100.0)
+    cg, ca = aided._calibrated(g, a, "none", (gc, ac), true_rot, rot, seed=0)
+    a5 = math.radians(0.5)
+    phi = math.atan2(math.sin(a5), math.cos(a5) + 3.0)
+    q = np.array([[math.cos(phi), math.sin(phi), 0.0], [-math.sin(phi), math.cos(phi), 0.0],
+                  [0.0, 0.0, 1.0]])
+    for k in range(4):
+        np.testing.assert_allclose(cg[k], w @ (rot[k] @ q).T, atol=1e-9)
+        np.testing.assert_allclose(ca[k], f @ (rot[k] @ q).T, atol=1e-7)
+    before = np.degrees(np.arccos(np.clip(np.sum(g[0] * (w @ rot[0].T), 1)
+                                          / np.sum(w * w, 1), -1, 1)))
+    assert before.max() > 0.1  # the uncorrected unit really was off
+
+
+def test_calibrated_needs_aiding(capsys) -> None:
+    rc = cli.main(["simulate", "--scenario", "shuttle", "--errors", "adis16448",
+                   "--calibrated"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--calibrated applies to --aiding only" in err
+
+
 def test_simulate_aiding_refuses_an_unknown_kind(capsys) -> None:
     rc = cli.main(["simulate", "--scenario", "longwall-pass", "--errors", "mpu6050",
                    "--aiding", "zupt,gps"])

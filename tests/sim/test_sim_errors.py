@@ -159,3 +159,27 @@ def test_misalignment_and_scale_are_the_linear_map_reported():
         np.testing.assert_allclose(g[k].T - gc.bias[k][:, None], gc.matrix()[k], atol=1e-12)
     off = ac.misalignment[:, ~np.eye(3, dtype=bool)]
     assert 0.0 < np.abs(off).max() < 6 * base.accel.misalignment_sigma
+
+
+def test_given_constants_are_the_same_units_again():
+    # A second record of the units the first call drew: the same linear map and bias, and
+    # only the time-varying errors drawn (here none), whatever the random stream.
+    base = errors.PRESETS["adis16448-uncal"]
+    quiet = errors.ErrorPreset(
+        "quiet", "test",
+        gyro=errors.replace(base.gyro, instability_sigma=0.0, noise_density=0.0),
+        accel=errors.replace(base.accel, instability_sigma=0.0, noise_density=0.0),
+    )
+    x = np.broadcast_to(np.eye(3), (2, 3, 3)).copy()
+    _, _, gc, ac = errors.apply_detailed(x, x, quiet, np.random.default_rng(5), 100.0,
+                                         quantise=False)
+    y = np.random.default_rng(6).normal(0.0, 1.0, (2, 7, 3))
+    g, a, _, ac2 = errors.apply_detailed(y, y, quiet, np.random.default_rng(7), 100.0,
+                                           quantise=False, constants=(gc, ac))
+    for k in range(2):
+        np.testing.assert_allclose(a[k], y[k] @ ac.matrix()[k].T + ac.bias[k], atol=1e-12)
+        np.testing.assert_allclose(g[k], y[k] @ gc.matrix()[k].T + gc.bias[k], atol=1e-12)
+    np.testing.assert_array_equal(ac2.matrix(), ac.matrix())
+    with pytest.raises(errors.PresetError, match="constants for 2 units"):
+        errors.apply_detailed(y[:1], y[:1], quiet, np.random.default_rng(7), 100.0,
+                              constants=(gc, ac))
