@@ -394,6 +394,11 @@ def _ls_array(
         # z_k − R_k l_k, and R_kᵀ R_k l_k = l_k
         m = (z - np.einsum("nij,nkj->nki", rot, corr)).mean(axis=0)
         a = a - corr.mean(axis=0)
+    if not s.any():
+        # Paper layout: S = 0 and (I − S Sᵀ)⁻¹ = I, so ω = a and ω_c = m exactly, as in
+        # ``Fusion._combine`` (and no matrix products: BLAS threads on an (N, 3) @ (3, 3)
+        # only contend).
+        return a, m
     c = (m - a @ s.T) @ minv.T
     return a - c @ s, c
 
