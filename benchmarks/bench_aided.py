@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import re
+import resource
 import subprocess
 import sys
 import tempfile
@@ -78,11 +79,15 @@ def main() -> int:
 
         ref = machine_info.reference_ms()
         t0 = time.perf_counter()
+        c0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         aided.run("longwall-pass", "adis16448", runs=20)
         wall = time.perf_counter() - t0
+        c1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpu = (c1.ru_utime - c0.ru_utime) + (c1.ru_stime - c0.ru_stime)
+        # The CPU time of the two solutions' processes: what the wall time is on two free cores.
         print(f"simulate --scenario longwall-pass --errors adis16448 --aiding "
-              f"zupt,nhc,odometer,fixes --runs 20: {wall:.0f} s wall "
-              f"(reference loop {ref:.2f} ms)")
+              f"zupt,nhc,odometer,fixes --runs 20: {wall:.0f} s wall, {cpu:.0f} s CPU in the "
+              f"solutions' processes (reference loop {ref:.2f} ms)")
     return 0
 
 
