@@ -5,7 +5,8 @@ fuses the units, aligns over the first ``--align-s`` seconds (the machine must s
 aided filter (``nav.aided``) and writes ``trajectory.csv``: ``t_s, heading_deg, pitch_deg,
 roll_deg, v_e, v_n, v_u, d_e, d_n, d_u`` then the filter's 1σ ``sd_d_e, sd_d_n, sd_d_u,
 sd_v_e, sd_v_n, sd_v_u, sd_heading_deg``, and ``chainage_m`` (the odometer's, scale-corrected),
-one row per filter interval.
+one row per filter interval. With ``--smooth`` the forward pass is followed by the backward
+RTS smoother (``nav.smoother``) and the rows carry the smoothed solution and its smoothed 1σ.
 
 Exit codes: 0 ok; 1 runtime error (unreadable files, output not writable); 2 usage error (bad
 option, a recording that breaks the format, aiding that the recording cannot support).
@@ -17,12 +18,13 @@ import argparse
 import csv
 import math
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 from firmware_py import recording
-from firmware_py.nav import aided, fusion
+from firmware_py.nav import aided, fusion, smoother
 from firmware_py.nav import attitude as att
 from firmware_py.nav.errors import NavError
 from firmware_py.sim import aided as sim_aided
@@ -55,6 +57,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="sd of the odometer's speed over one filter interval")
     parser.add_argument("--scale-sd", type=float, default=0.01, metavar="FRACTION",
                         help="1σ of the odometer's scale factor before the run (default 0.01)")
+    parser.add_argument("--smooth", action="store_true",
+                        help="after the forward filter, a backward RTS smoother over the whole "
+                        "recording: the rows carry the smoothed solution and its smoothed 1σ")
+    parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
 
 def _usage(msg: str) -> int:
@@ -74,6 +80,9 @@ def run(args: argparse.Namespace) -> int:
                    ("--odometer-sd", args.odometer_sd), ("--scale-sd", args.scale_sd)):
         if not (math.isfinite(v) and v > 0):
             return _usage(f"{opt} must be > 0, got {v}")
+    say = (lambda msg: None) if args.quiet else (lambda msg: print(f"{PROG}: {msg}",
+                                                                     file=sys.stderr))
+    say(f"reading {args.directory}")
     try:
         rec = recording.read(args.directory)
     except recording.RecordingError as exc:
@@ -86,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
         return 1
     try:
         traj = navigate(rec, kinds, args.errors, args.align_s, args.nhc_sd, args.odometer_sd,
-                        args.scale_sd)
+                        args.scale_sd, smooth=args.smooth, say=say)
     except (NavError, ValueError) as exc:
         return _usage(str(exc))
     path = out / "trajectory.csv"
@@ -95,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
         w.writerow(TRAJECTORY_COLUMNS)
         for row in traj:
             w.writerow([f"{x:.10g}" for x in row])
-    print(f"{PROG}: {len(traj)} rows → {path}", file=sys.stderr)
+    say(f"{len(traj)} rows{' (smoothed)' if args.smooth else ''} → {path}")
     return 0
 
 
@@ -107,8 +116,13 @@ def navigate(
     nhc_sd: float,
     odometer_sd: float,
     scale_sd: float,
+    *,
+    smooth: bool = False,
+    say: Callable[[str], None] = lambda msg: None,
 ) -> np.ndarray:
-    """The aided solution of a recording → (E, 18) rows of ``TRAJECTORY_COLUMNS``."""
+    """The aided solution of a recording → (E, 18) rows of ``TRAJECTORY_COLUMNS``, one per
+    filter interval; ``smooth``: the smoothed solution and 1σ (``nav.smoother``). ``say``
+    gets a progress line now and then."""
     rate = rec.rate_hz
     n = len(rec.t_s)
     i0 = round(align_s * rate)
@@ -143,9 +157,12 @@ def navigate(
     nav = aided.Navigator([start.state], start.cov[None], params, cfg, rate,
                           start.gyro_bias[None], start.accel_bias[None],
                           odometer_m=None if odo is None else odo[i0:i0 + 1])
+    if smooth:
+        nav.recorder = smoother.Recorder(nav)
     c = nav.samples_per_epoch
     n_ep = (n - 1 - i0) // c
     rows = np.empty((n_ep, len(TRAJECTORY_COLUMNS)))
+    tenths = {max(1, round(n_ep * j / 10)): 10 * j for j in range(1, 11)}
     for e in range(n_ep):
         lo = i0 + 1 + e * c
         nav.epoch(wb[None, lo:lo + c], fb[None, lo:lo + c],
@@ -154,4 +171,18 @@ def navigate(
         s = nav.sigma()[0]
         rows[e] = (nav.t_s, *ang, *nav.v[0], *nav.d[0], *s[0:3], *s[3:6], math.degrees(s[8]),
                    nav.chainage_m[0])
+        if e + 1 in tenths:
+            say(f"forward filter: {tenths[e + 1]:3d} % ({nav.t_s:.0f} s)")
+    if smooth and n_ep:
+        sm = smoother.smooth(nav.recorder,
+                             lambda k, total: say(f"smoother: {round(100 * k / total):3d} %"))
+        st = sm.state
+        ang = np.degrees(att.angles_from_quat_array(st["q"][0]))
+        sg = sm.sigma[0]
+        rows[:, 1:4] = ang
+        rows[:, 4:7] = st["v"][0]
+        rows[:, 7:10] = st["d"][0]
+        rows[:, 10:13] = sg[:, 0:3]
+        rows[:, 13:16] = sg[:, 3:6]
+        rows[:, 16] = np.degrees(sg[:, 8])
     return rows

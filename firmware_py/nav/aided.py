@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -30,6 +31,9 @@ from firmware_py.nav import aiding, align, earth, eskf, strapdown
 from firmware_py.nav import attitude as att
 from firmware_py.nav.errors import NavInputError
 from firmware_py.recording import FaceEnd  # the survey datum, shared with the format
+
+if TYPE_CHECKING:
+    from firmware_py.nav.smoother import Recorder
 
 _SPEED_TAU_S = 2.0  # smoothing of the drive speed the odometer's scale Jacobian is taken at
 _FIX_GATE_PROB = 1e-12
@@ -109,6 +113,31 @@ class Counts:
 
     applied: dict[str, np.ndarray]
     gated: dict[str, np.ndarray]
+
+
+NOMINAL_KEYS = ("d", "lat", "lon", "h", "v", "q", "bg", "mg", "ba", "scale")
+
+
+def feed_back(nom: dict[str, np.ndarray], dx: np.ndarray) -> dict[str, np.ndarray]:
+    """The nominal state ``nom`` (``NOMINAL_KEYS`` → arrays with leading axes L) corrected by
+    the estimated errors ``dx`` (L + (19,), estimate minus truth): the filter's feedback."""
+    lead = dx.shape[:-1]
+    rm, rn = earth.radii_array(nom["lat"].reshape(-1))
+    rm, rn = rm.reshape(lead), rn.reshape(lead)
+    out = {"d": nom["d"] - dx[..., eskf.POS]}
+    out["lat"] = nom["lat"] - dx[..., 1] / (rm + nom["h"])
+    out["lon"] = nom["lon"] - dx[..., 0] / ((rn + nom["h"]) * np.cos(out["lat"]))
+    out["h"] = nom["h"] - dx[..., 2]
+    out["v"] = nom["v"] - dx[..., eskf.VEL]
+    # Ĉ = (I + [ε×]) C  →  C = (I − [ε×]) Ĉ: rotate the estimate by −ε in nav axes.
+    rot = att.quat_from_rotvec_array(-dx[..., eskf.ATT].reshape(-1, 3))
+    out["q"] = att.quat_normalize_array(
+        att.quat_mul_array(rot, nom["q"].reshape(-1, 4))).reshape(lead + (4,))
+    out["bg"] = nom["bg"] - dx[..., eskf.BG]
+    out["mg"] = nom["mg"] - dx[..., eskf.BGM]
+    out["ba"] = nom["ba"] - dx[..., eskf.BA]
+    out["scale"] = nom["scale"] - dx[..., eskf.SCALE]
+    return out
 
 
 class Navigator:
@@ -192,6 +221,8 @@ class Navigator:
             {k: np.zeros(self.r, dtype=int) for k in kinds},
             {k: np.zeros(self.r, dtype=int) for k in kinds},
         )
+        # ``nav.smoother.Recorder`` when a smoother is to run after the pass; None: no cost.
+        self.recorder: Recorder | None = None
         self._arrays_from_states()
 
     # -- nominal state as arrays ---------------------------------------------------------
@@ -248,6 +279,8 @@ class Navigator:
         f_n = np.einsum("rij,rj->ri", c_bn, f_mean)
         phi, qd = eskf.transition(c_bn, f_n, self.v, self.lat, self.h, self.epoch_s, self.params)
         self.cov = eskf.propagate(self.cov, phi, qd)
+        if self.recorder is not None:
+            self.recorder.prior(c_bn, f_n, self.v, self.lat, self.h)
 
         # Stand-still: the odometer and the inertial test together.
         acted = np.zeros(r, dtype=int)
@@ -313,6 +346,8 @@ class Navigator:
             acted |= ACT_FIX * self._face_end_fix(standing)
 
         self._states = self._make_states()
+        if self.recorder is not None:
+            self.recorder.posterior(self)
         return EpochResult(self.t_s, standing, acted)
 
     def _body_rates(self, w_raw: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -389,20 +424,10 @@ class Navigator:
 
     def _feedback(self, dx: np.ndarray) -> None:
         """Correct the nominal state by the estimated errors (estimate minus truth)."""
-        rm, rn = earth.radii_array(self.lat)
-        self.d = self.d - dx[:, eskf.POS]
-        self.lat = self.lat - dx[:, 1] / (rm + self.h)
-        self.lon = self.lon - dx[:, 0] / ((rn + self.h) * np.cos(self.lat))
-        self.h = self.h - dx[:, 2]
-        self.v = self.v - dx[:, eskf.VEL]
-        # Ĉ = (I + [ε×]) C  →  C = (I − [ε×]) Ĉ: rotate the estimate by −ε in nav axes.
-        self.q = att.quat_normalize_array(
-            att.quat_mul_array(att.quat_from_rotvec_array(-dx[:, eskf.ATT]), self.q)
-        )
-        self.bg = self.bg - dx[:, eskf.BG]
-        self.mg = self.mg - dx[:, eskf.BGM]
-        self.ba = self.ba - dx[:, eskf.BA]
-        self.scale = self.scale - dx[:, eskf.SCALE]
+        if self.recorder is not None:
+            self.recorder.feedback(dx)
+        for k, x in feed_back({k: getattr(self, k) for k in NOMINAL_KEYS}, dx).items():
+            setattr(self, k, x)
 
     def _make_states(self) -> list[strapdown.NavState]:
         gp = self._g_prev - (self.bg + self.mg)

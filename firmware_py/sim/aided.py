@@ -13,11 +13,11 @@ import concurrent.futures
 import dataclasses
 import math
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from firmware_py.nav import aided, eskf, fusion
+from firmware_py.nav import aided, eskf, fusion, smoother
 from firmware_py.nav import attitude as att
 from firmware_py.sim import SimError, inverse, scenarios
 from firmware_py.sim import errors as sim_errors
@@ -74,7 +74,10 @@ class AidedResult:
     horizontal displacement error along and across the face's direction); ``sigma`` the
     filter's 1σ of the same; ``odometer_err`` (R,E) the scale-corrected odometer distance
     minus the true one (m); ``counts`` the measurements applied/gated per kind; ``scale`` (R,)
-    the final odometer-scale estimate (the truth is the model's ``scale_error``)."""
+    the final odometer-scale estimate (the truth is the model's ``scale_error``).
+    With ``smooth``: ``err_smooth``/``sigma_smooth`` the same for the RTS-smoothed solution
+    (``nav.smoother``); ``mid_face`` the filter intervals at which the machine passes the
+    middle of the face."""
 
     scenario: str
     preset: str
@@ -87,6 +90,9 @@ class AidedResult:
     odometer_err: dict[str, np.ndarray]
     counts: dict[str, aided.Counts]
     scale: dict[str, np.ndarray]
+    err_smooth: dict[str, np.ndarray] = field(default_factory=dict)
+    sigma_smooth: dict[str, np.ndarray] = field(default_factory=dict)
+    mid_face: tuple[int, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -107,6 +113,7 @@ class _Job:
     odo_scale_sd: float | None
     layout: tuple | None
     true_layout: tuple | None
+    smooth: bool = False
 
 
 def run(
@@ -128,6 +135,7 @@ def run(
     layout: tuple | None = None,
     true_layout: tuple | None = None,
     workers: int | None = None,
+    smooth: bool = False,
 ) -> AidedResult:
     """Monte Carlo of the aided solution(s). Raises ``AidedSimError`` and the scenario's,
     preset's and filter's own errors for bad input.
@@ -135,6 +143,7 @@ def run(
     Each seed draws the sensor errors, the odometer's, the survey's heading error and the
     face ends' survey errors. The solutions run in parallel processes (``workers``, default
     one per solution up to the CPU count); each batches all its runs in one navigator.
+    ``smooth``: also the backward RTS smoother's solution (``nav.smoother.smooth``).
     """
     if runs < 1:
         raise AidedSimError(f"runs must be ≥ 1, got {runs}")
@@ -146,7 +155,7 @@ def run(
     jobs = [
         _Job(scenario, preset, name, runs, seed, frozenset(kinds), odo_model, heading_sd_deg,
              align_s, fix_sd_m, nhc_sd_mps, rate_hz, static_lead_s, odo_scale_sd, layout,
-             true_layout)
+             true_layout, smooth)
         for name in solutions
     ]
     n_workers = min(len(jobs), workers or os.cpu_count() or 1)
@@ -163,11 +172,15 @@ def run(
         {j.solution: p[3] for j, p in zip(jobs, parts, strict=True)},
         {j.solution: p[4] for j, p in zip(jobs, parts, strict=True)},
         {j.solution: p[5] for j, p in zip(jobs, parts, strict=True)},
+        {j.solution: p[6][0] for j, p in zip(jobs, parts, strict=True) if p[6]},
+        {j.solution: p[6][1] for j, p in zip(jobs, parts, strict=True) if p[6]},
+        parts[0][7],
     )
 
 
 def _solve(job: _Job) -> tuple:
-    """One solution for all runs → (t_ep, err, sigma, odometer_err, counts, scale)."""
+    """One solution for all runs → (t_ep, err, sigma, odometer_err, counts, scale,
+    (smoothed err, sigma) or (), mid-face intervals)."""
     rate_hz = job.rate_hz
     model = sim_errors.get_preset(job.preset)
     odo_model = job.odometer
@@ -237,6 +250,8 @@ def _solve(job: _Job) -> tuple:
         odometer_m=odo[:, i0],
         face_ends_enu_m=np.stack(surveyed) if "fixes" in kinds else None,
     )
+    if job.smooth:
+        nav.recorder = smoother.Recorder(nav)
     runs = job.runs
     q = np.empty((runs, n_ep, 4))
     v = np.empty((runs, n_ep, 3))
@@ -253,9 +268,28 @@ def _solve(job: _Job) -> tuple:
         ch[:, e] = nav.chainage_m
     idx = np.arange(i0 + c, stop + 1, c)
     err, sigma = _errors(truth, idx, q, v, d, sig, cov_d)
+    smoothed: tuple = ()
+    if job.smooth:
+        sm = smoother.smooth(nav.recorder)
+        nav.recorder = None
+        smoothed = _errors(truth, idx, sm.state["q"], sm.state["v"], sm.state["d"],
+                           sm.sigma[..., :9], sm.cov_pos[..., 0:2, 0:2])
     true_odo = sim_odometer.true_distance(truth, odo_model.lever_arm_m)
     odo_err = ch - (true_odo[idx] - true_odo[i0])[None, :]
-    return truth.t_s[idx], err, sigma, odo_err, nav.counts, nav.scale.copy()
+    return (truth.t_s[idx], err, sigma, odo_err, nav.counts, nav.scale.copy(), smoothed,
+            _mid_face(truth, idx))
+
+
+def _mid_face(truth: scenarios.Trajectory, idx: np.ndarray) -> tuple[int, ...]:
+    """The filter intervals (indices into ``idx``) at which the machine passes the middle of
+    the face (half-way between its first two ends, along the face), moving."""
+    if len(truth.face_ends) < 2:
+        return ()
+    u = _face_direction(truth)
+    a, b = (np.asarray(truth.face_ends[i].enu_m, dtype=float) for i in (0, 1))
+    mid = 0.5 * (a[:2] + b[:2]) @ u[:2]
+    s = truth.d_enu[idx][:, :2] @ u[:2] - mid
+    return tuple(int(i) + 1 for i in np.flatnonzero(np.sign(s[:-1]) != np.sign(s[1:])))
 
 
 def _face_ends(truth: scenarios.Trajectory, sd_m: float) -> tuple[aided.FaceEnd, ...]:
@@ -341,9 +375,58 @@ def summary(res: AidedResult) -> dict[str, object]:
         sol["odometer_scale"] = res.scale[name].tolist()
         sol["applied"] = {k: v.tolist() for k, v in res.counts[name].applied.items()}
         sol["gated"] = {k: v.tolist() for k, v in res.counts[name].gated.items()}
+        if name in res.err_smooth:
+            sol["smoothed"] = _smooth_summary(res, name)
         sols[name] = sol
     out["solutions"] = sols
     return out
+
+
+def _smooth_summary(res: AidedResult, name: str) -> dict[str, object]:
+    """The smoothed solution against the live one over the whole pass: per quantity the RMS
+    over runs and intervals of each's error, the largest RMS over runs along the pass, the
+    smoothed σ's RMS and the normalised error's RMS, and both at the middle of the face."""
+    live, err, sd = res.err[name], res.err_smooth[name], res.sigma_smooth[name]
+    out: dict[str, object] = {}
+    mid = list(res.mid_face)
+    for key, i in _COLUMNS:
+        out[key] = {
+            "rms_along_pass": float(np.sqrt(np.mean(err[..., i] ** 2))),
+            "max_rms_along_pass": float(np.sqrt(np.mean(err[..., i] ** 2, axis=0)).max()),
+            "live_rms_along_pass": float(np.sqrt(np.mean(live[..., i] ** 2))),
+            "sigma_rms": float(np.sqrt(np.mean(sd[..., i] ** 2))),
+            "normalised_rms": float(np.sqrt(np.mean((err[..., i] / sd[..., i]) ** 2))),
+            "mid_face": [
+                {"t_s": float(res.t_s[k]),
+                 "live_rms": float(np.sqrt(np.mean(live[:, k, i] ** 2))),
+                 "rms": float(np.sqrt(np.mean(err[:, k, i] ** 2)))}
+                for k in mid
+            ],
+        }
+    return out
+
+
+def format_smoothed(obj: dict) -> str:
+    """The smoothed block of ``summary`` (``simulate --smooth``), one table per solution."""
+    lines = []
+    for n in [n for n in SOLUTIONS if n in obj["solutions"]]:
+        sm = obj["solutions"][n].get("smoothed")
+        if not sm:
+            continue
+        lines.append(
+            f"{n}, smoothed (RTS) against live, whole pass: RMS over runs and intervals "
+            "(live, smoothed) | smoothed: largest RMS along the pass, 1σ RMS, RMS of error/σ | "
+            "at mid-face (t s): live → smoothed RMS")
+        for key, _ in _COLUMNS:
+            c = sm[key]
+            mid = "  ".join(f"{m['t_s']:.0f}: {m['live_rms']:.3f} → {m['rms']:.3f}"
+                            for m in c["mid_face"])
+            lines.append(
+                f"{key:15}{c['live_rms_along_pass']:>9.3f}{c['rms_along_pass']:>9.3f} |"
+                f"{c['max_rms_along_pass']:>9.3f}{c['sigma_rms']:>9.3f}"
+                f"{c['normalised_rms']:>7.2f} | {mid}".rstrip()
+            )
+    return "\n".join(lines)
 
 
 def format_summary(obj: dict) -> str:
@@ -374,4 +457,7 @@ def format_summary(obj: dict) -> str:
         row += f"{sols[n]['odometer_distance']['rms']:>11.3f}{'':19}"
     lines.append(row.rstrip())
     lines.append("angles in degrees, displacements in metres; max: largest RMS along the pass")
+    smoothed = format_smoothed(obj)
+    if smoothed:
+        lines.append(smoothed)
     return "\n".join(lines)

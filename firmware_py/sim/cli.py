@@ -103,6 +103,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="run the aided filter: zupt,nhc,odometer,fixes (any of them) or none; one unit "
         "and four side by side, with the filter's own 1σ (docs/AIDING.md)",
     )
+    parser.add_argument(
+        "--smooth",
+        action="store_true",
+        help="with --aiding: also the backward RTS smoother's solution over the whole run, "
+        "its errors and σ beside the live ones (docs/AIDING.md §7)",
+    )
     parser.add_argument("--list", action="store_true", help="list scenarios and error presets")
     # --scenario and --errors are required unless --list, which argparse cannot say: rewrite
     # its own usage line (so it follows the options) to say it.
@@ -249,6 +255,8 @@ def run(args: argparse.Namespace) -> int:
         true_layout = evaluate.misaligned(true_layout or layout, k, deg, axis)
     if args.aiding is not None:
         return _run_aided(args, true_layout)
+    if args.smooth:
+        return _usage("--smooth needs --aiding")
     if args.plot:
         try:
             _check_matplotlib()
@@ -307,7 +315,7 @@ def _run_aided(args: argparse.Namespace, true_layout: tuple | None) -> int:
         res = sim_aided.run(
             args.scenario, args.errors, runs=args.runs, seed=args.seed, kinds=kinds,
             odometer=args.odometer, heading_sd_deg=args.heading_sd, fix_sd_m=args.face_end_sd,
-            true_layout=true_layout,
+            true_layout=true_layout, smooth=args.smooth,
         )
     except sim_aided.AidedSimError as exc:
         return _usage(str(exc))

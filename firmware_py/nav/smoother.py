@@ -1,0 +1,178 @@
+"""Backward Rauch–Tung–Striebel smoother for the feedback error-state filter (docs/AIDING.md §7).
+
+The forward filter (``nav.aided.Navigator``) zeroes its error state after every update by
+feeding the estimate into the nominal state, so the smoother works on the errors of the
+*forward nominal state after feedback*, x⁺_k, in the filter's convention (estimate minus
+truth, ``nav.eskf``). Per filter interval k the ``Recorder`` keeps
+
+* the inputs of ``eskf.transition`` (the propagated nominal: Ĉ, fⁿ, v, latitude, height), from
+  which Φ_k and Q_k are computed again here, exactly as the filter did;
+* the posterior covariance P⁺_k after all of the interval's updates (upper triangle);
+* the interval's feedback Δ_k, the sum of the corrections its sequential updates fed back.
+  With feedback between them, sequential updates equal one combined update whose estimate is
+  Δ_k (each later update is predicted from the state the earlier ones corrected), so
+  x⁺_k = x⁻_k corrected by Δ_k, and the error of x⁻_k is that of x⁺_k plus Δ_k;
+* x⁺_k itself (position, velocity, attitude, biases, odometer scale, chainage).
+
+Backward, from the last interval (where the smoothed estimate is the forward one, δx_s = 0):
+
+    P⁻_{k+1} = Φ_{k+1} P⁺_k Φ_{k+1}ᵀ + Q_{k+1}          (the filter's own prior)
+    C_k      = P⁺_k Φ_{k+1}ᵀ (P⁻_{k+1})⁻¹
+    δx_s,k   = C_k (δx_s,{k+1} + Δ_{k+1})                  (the forward estimate at k is 0)
+    P_s,k    = (I − C_k Φ_{k+1}) P⁺_k (I − C_k Φ_{k+1})ᵀ + C_k (Q_{k+1} + P_s,{k+1}) C_kᵀ
+
+(the last is P⁺ + C (P_s − P⁻) Cᵀ written as a sum of positive semi-definite terms). The
+smoothed state is x⁺_k corrected by δx_s,k with the filter's own feedback (``aided.feed_back``).
+Pure numpy, batched over R runs like the filter.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from firmware_py.nav import aided, eskf
+
+N = eskf.N_STATES
+_TRIU = np.triu_indices(N)
+# The nominal state's arrays, in the order stored, and their widths.
+NOMINAL = (("q", 4), ("v", 3), ("d", 3), ("lat", 1), ("lon", 1), ("h", 1), ("bg", 3),
+           ("mg", 3), ("ba", 3), ("scale", 1), ("chainage_m", 1))
+
+
+def pack_sym(cov: np.ndarray) -> np.ndarray:
+    """(..., 19, 19) symmetric → (..., 190), its upper triangle."""
+    return cov[..., _TRIU[0], _TRIU[1]]
+
+
+def unpack_sym(packed: np.ndarray) -> np.ndarray:
+    """(..., 190) → (..., 19, 19), the inverse of ``pack_sym``."""
+    out = np.empty(packed.shape[:-1] + (N, N))
+    out[..., _TRIU[0], _TRIU[1]] = packed
+    out[..., _TRIU[1], _TRIU[0]] = packed
+    return out
+
+
+class Recorder:
+    """What the smoother needs of each filter interval of a ``Navigator`` (module doc).
+
+    Set ``navigator.recorder = Recorder(navigator)`` before the first interval; the navigator
+    then calls ``prior``, ``feedback`` and ``posterior`` every interval. About 1.9 kB per run
+    and interval (a 62-minute pass at 2 Hz: 14 MB per run).
+    """
+
+    def __init__(self, nav: aided.Navigator) -> None:
+        self.r = nav.r
+        self.params = nav.params
+        self.epoch_s = nav.epoch_s
+        self.t_s: list[float] = []
+        self._trans: list[np.ndarray] = []
+        self._cov: list[np.ndarray] = []
+        self._dx: list[np.ndarray] = []
+        self._nom: list[np.ndarray] = []
+        self._dx_now = np.zeros((self.r, N))
+
+    def prior(self, c_bn: np.ndarray, f_n: np.ndarray, v: np.ndarray, lat: np.ndarray,
+              h: np.ndarray) -> None:
+        """The interval's ``eskf.transition`` inputs; starts the interval's feedback sum."""
+        self._trans.append(np.concatenate(
+            (c_bn.reshape(self.r, 9), f_n, v, lat[:, None], h[:, None]), axis=1))
+        self._dx_now = np.zeros((self.r, N))
+
+    def feedback(self, dx: np.ndarray) -> None:
+        self._dx_now = self._dx_now + dx
+
+    def posterior(self, nav: aided.Navigator) -> None:
+        """The interval's end: P⁺, the summed feedback and the nominal state after it."""
+        self.t_s.append(nav.t_s)
+        self._cov.append(pack_sym(nav.cov))
+        self._dx.append(self._dx_now)
+        self._nom.append(np.concatenate(
+            [np.asarray(getattr(nav, k), dtype=float).reshape(self.r, w) for k, w in NOMINAL],
+            axis=1))
+
+    def __len__(self) -> int:
+        return len(self._cov)
+
+    def transition(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """(Φ_k, Q_k), (R,19,19) each, as the filter computed them for interval k."""
+        x = self._trans[k]
+        return eskf.transition(x[:, 0:9].reshape(self.r, 3, 3), x[:, 9:12], x[:, 12:15],
+                               x[:, 15], x[:, 16], self.epoch_s, self.params)
+
+    def posterior_cov(self, k: int) -> np.ndarray:
+        return unpack_sym(self._cov[k])
+
+    def feedback_sum(self, k: int) -> np.ndarray:
+        return self._dx[k]
+
+    def nominal(self) -> dict[str, np.ndarray]:
+        """The forward nominal states after feedback: name → (R, E[, width])."""
+        allnom = np.stack(self._nom, axis=1)  # (R, E, 27)
+        out, i = {}, 0
+        for k, w in NOMINAL:
+            out[k] = allnom[..., i] if w == 1 else allnom[..., i:i + w]
+            i += w
+        return out
+
+
+@dataclass(frozen=True)
+class Smoothed:
+    """The smoothed solution at every recorded interval end: ``t_s`` (E,); per run (R, E, …)
+    the nominal arrays of ``NOMINAL`` (smoothed; ``chainage_m`` is the forward odometer's),
+    ``correction`` δx_s (the forward state's smoothed error, 19), ``sigma`` the smoothed 1σ of
+    every error state (19) and ``cov_pos`` the smoothed position covariance (3×3)."""
+
+    t_s: np.ndarray
+    state: dict[str, np.ndarray]
+    correction: np.ndarray
+    sigma: np.ndarray
+    cov_pos: np.ndarray
+
+
+def smooth(rec: Recorder, progress: Callable[[int, int], None] | None = None) -> Smoothed:
+    """The backward RTS pass over everything ``rec`` holds (module doc).
+
+    ``progress(done, total)`` is called at every tenth of the intervals.
+    """
+    e_n = len(rec)
+    if e_n == 0:
+        raise ValueError("smoother: no filter interval recorded")
+    r = rec.r
+    corr = np.zeros((r, e_n, N))
+    sig = np.zeros((r, e_n, N))
+    cpos = np.zeros((r, e_n, 3, 3))
+    p_s = rec.posterior_cov(e_n - 1)
+    ds = np.zeros((r, N))
+    sig[:, -1] = eskf.sigma(p_s)
+    cpos[:, -1] = p_s[:, 0:3, 0:3]
+    eye = np.eye(N)
+    tenths = {round(e_n * j / 10) for j in range(1, 10)}
+    for k in range(e_n - 2, -1, -1):
+        phi, qd = rec.transition(k + 1)
+        p_post = rec.posterior_cov(k)
+        p_pri = eskf.propagate(p_post, phi, qd)
+        # C = P⁺ Φᵀ (P⁻)⁻¹, from (P⁻) Cᵀ = Φ P⁺, solved on the states' own scales: they span
+        # 12 orders of magnitude (gyro bias against position).
+        s = np.sqrt(np.maximum(np.diagonal(p_pri, axis1=1, axis2=2), 1e-300))
+        a = p_pri / (s[:, :, None] * s[:, None, :])
+        b = (phi @ p_post) / s[:, :, None]
+        c = (np.linalg.solve(a, b) / s[:, :, None]).transpose(0, 2, 1)
+        ds = np.einsum("rij,rj->ri", c, ds + rec.feedback_sum(k + 1))
+        icf = eye - c @ phi
+        p_s = icf @ p_post @ icf.transpose(0, 2, 1) + c @ (qd + p_s) @ c.transpose(0, 2, 1)
+        p_s = 0.5 * (p_s + p_s.transpose(0, 2, 1))
+        corr[:, k] = ds
+        sig[:, k] = eskf.sigma(p_s)
+        cpos[:, k] = p_s[:, 0:3, 0:3]
+        if progress is not None and e_n - 1 - k in tenths:
+            progress(e_n - 1 - k, e_n)
+    nom = rec.nominal()
+    fed = aided.feed_back({k: nom[k] for k in aided.NOMINAL_KEYS}, corr)
+    state = dict(nom)
+    state.update(fed)
+    if progress is not None:
+        progress(e_n, e_n)
+    return Smoothed(np.asarray(rec.t_s), state, corr, sig, cpos)
