@@ -132,35 +132,47 @@ class Smoothed:
     cov_pos: np.ndarray
 
 
-def smooth(rec: Recorder, progress: Callable[[int, int], None] | None = None) -> Smoothed:
-    """The backward RTS pass over everything ``rec`` holds (module doc).
+def rts(
+    n_intervals: int,
+    transition: Callable[[int], tuple[np.ndarray, np.ndarray]],
+    posterior_cov: Callable[[int], np.ndarray],
+    feedback_sum: Callable[[int], np.ndarray],
+    progress: Callable[[int, int], None] | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The backward pass (module doc) of any feedback filter of n states over R runs.
 
-    ``progress(done, total)`` is called at every tenth of the intervals.
+    ``transition(k)`` → (Φ_k, Q_k) (R,n,n) of the propagation into interval k;
+    ``posterior_cov(k)`` → P⁺_k (R,n,n); ``feedback_sum(k)`` → Δ_k (R,n). Returns
+    (δx_s (R,E,n), smoothed 1σ (R,E,n), smoothed covariance of the first three states
+    (R,E,3,3)). ``progress(done, total)`` is called at every tenth of the intervals.
     """
-    e_n = len(rec)
-    if e_n == 0:
+    e_n = n_intervals
+    if e_n < 1:
         raise ValueError("smoother: no filter interval recorded")
-    r = rec.r
-    corr = np.zeros((r, e_n, N))
-    sig = np.zeros((r, e_n, N))
+    p_s = posterior_cov(e_n - 1)
+    r, n = p_s.shape[0], p_s.shape[-1]
+    corr = np.zeros((r, e_n, n))
+    sig = np.zeros((r, e_n, n))
     cpos = np.zeros((r, e_n, 3, 3))
-    p_s = rec.posterior_cov(e_n - 1)
-    ds = np.zeros((r, N))
+    ds = np.zeros((r, n))
     sig[:, -1] = eskf.sigma(p_s)
     cpos[:, -1] = p_s[:, 0:3, 0:3]
-    eye = np.eye(N)
+    eye = np.eye(n)
     tenths = {round(e_n * j / 10) for j in range(1, 10)}
     for k in range(e_n - 2, -1, -1):
-        phi, qd = rec.transition(k + 1)
-        p_post = rec.posterior_cov(k)
+        phi, qd = transition(k + 1)
+        p_post = posterior_cov(k)
         p_pri = eskf.propagate(p_post, phi, qd)
         # C = P⁺ Φᵀ (P⁻)⁻¹, from (P⁻) Cᵀ = Φ P⁺, solved on the states' own scales: they span
-        # 12 orders of magnitude (gyro bias against position).
-        s = np.sqrt(np.maximum(np.diagonal(p_pri, axis1=1, axis2=2), 1e-300))
-        a = p_pri / (s[:, :, None] * s[:, None, :])
-        b = (phi @ p_post) / s[:, :, None]
+        # 12 orders of magnitude (gyro bias against position). A state without any
+        # uncertainty (an ideal sensor's) has a zero row in both; its column of C is zero.
+        d = np.diagonal(p_pri, axis1=1, axis2=2)
+        known = d <= 0.0
+        s = np.sqrt(np.where(known, 1.0, d))
+        a = p_pri / (s[:, :, None] * s[:, None, :]) + known[:, :, None] * eye
+        b = np.where(known[:, :, None], 0.0, (phi @ p_post) / s[:, :, None])
         c = (np.linalg.solve(a, b) / s[:, :, None]).transpose(0, 2, 1)
-        ds = np.einsum("rij,rj->ri", c, ds + rec.feedback_sum(k + 1))
+        ds = np.einsum("rij,rj->ri", c, ds + feedback_sum(k + 1))
         icf = eye - c @ phi
         p_s = icf @ p_post @ icf.transpose(0, 2, 1) + c @ (qd + p_s) @ c.transpose(0, 2, 1)
         p_s = 0.5 * (p_s + p_s.transpose(0, 2, 1))
@@ -169,10 +181,17 @@ def smooth(rec: Recorder, progress: Callable[[int, int], None] | None = None) ->
         cpos[:, k] = p_s[:, 0:3, 0:3]
         if progress is not None and e_n - 1 - k in tenths:
             progress(e_n - 1 - k, e_n)
-    nom = rec.nominal()
-    fed = aided.feed_back({k: nom[k] for k in aided.NOMINAL_KEYS}, corr)
-    state = dict(nom)
-    state.update(fed)
     if progress is not None:
         progress(e_n, e_n)
+    return corr, sig, cpos
+
+
+def smooth(rec: Recorder, progress: Callable[[int, int], None] | None = None) -> Smoothed:
+    """The smoothed solution of everything ``rec`` holds (``rts``, then the feedback of the
+    smoothed errors into the forward nominal states)."""
+    corr, sig, cpos = rts(len(rec), rec.transition, rec.posterior_cov, rec.feedback_sum,
+                          progress)
+    nom = rec.nominal()
+    state = dict(nom)
+    state.update(aided.feed_back({k: nom[k] for k in aided.NOMINAL_KEYS}, corr))
     return Smoothed(np.asarray(rec.t_s), state, corr, sig, cpos)
