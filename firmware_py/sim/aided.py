@@ -114,6 +114,7 @@ class _Job:
     layout: tuple | None
     true_layout: tuple | None
     smooth: bool = False
+    odo_scale_rw: float | None = None
 
 
 def run(
@@ -136,6 +137,7 @@ def run(
     true_layout: tuple | None = None,
     workers: int | None = None,
     smooth: bool = False,
+    odo_scale_rw: float | None = None,
 ) -> AidedResult:
     """Monte Carlo of the aided solution(s). Raises ``AidedSimError`` and the scenario's,
     preset's and filter's own errors for bad input.
@@ -144,6 +146,8 @@ def run(
     face ends' survey errors. The solutions run in parallel processes (``workers``, default
     one per solution up to the CPU count); each batches all its runs in one navigator.
     ``smooth``: also the backward RTS smoother's solution (``nav.smoother.smooth``).
+    ``odo_scale_rw``: the filter's odometer-scale random walk (1/√s) instead of the one the
+    odometer model's slip starts with.
     """
     if runs < 1:
         raise AidedSimError(f"runs must be ≥ 1, got {runs}")
@@ -155,7 +159,7 @@ def run(
     jobs = [
         _Job(scenario, preset, name, runs, seed, frozenset(kinds), odo_model, heading_sd_deg,
              align_s, fix_sd_m, nhc_sd_mps, rate_hz, static_lead_s, odo_scale_sd, layout,
-             true_layout, smooth)
+             true_layout, smooth, odo_scale_rw)
         for name in solutions
     ]
     n_workers = min(len(jobs), workers or os.cpu_count() or 1)
@@ -211,6 +215,8 @@ def _solve(job: _Job) -> tuple:
         scale_sd = max(abs(odo_model.scale_error), 1e-3)
     # Slip while cutting wanders the scale: a Gauss–Markov of σ, τ starts as σ√(2/τ) per √s.
     scale_rw = max(odo_model.slip_sd * math.sqrt(2.0 / odo_model.slip_tau_s), 1e-5)
+    if job.odo_scale_rw is not None:
+        scale_rw = job.odo_scale_rw
     p = dataclasses.replace(filter_params(model, n_units, rate_hz), odo_scale_rw=scale_rw)
     kinds = job.kinds
     cfg = aided.AidingConfig(

@@ -109,6 +109,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="with --aiding: also the backward RTS smoother's solution over the whole run, "
         "its errors and σ beside the live ones (docs/AIDING.md §7)",
     )
+    parser.add_argument(
+        "--scale-rw",
+        type=float,
+        metavar="PER_SQRT_S",
+        help="with --aiding: the filter's odometer-scale random walk, 1/√s (default: the one "
+        "the odometer model's slip starts with, σ√(2/τ))",
+    )
     parser.add_argument("--list", action="store_true", help="list scenarios and error presets")
     # --scenario and --errors are required unless --list, which argparse cannot say: rewrite
     # its own usage line (so it follows the options) to say it.
@@ -255,8 +262,8 @@ def run(args: argparse.Namespace) -> int:
         true_layout = evaluate.misaligned(true_layout or layout, k, deg, axis)
     if args.aiding is not None:
         return _run_aided(args, true_layout)
-    if args.smooth:
-        return _usage("--smooth needs --aiding")
+    if args.smooth or args.scale_rw is not None:
+        return _usage(f"{'--smooth' if args.smooth else '--scale-rw'} needs --aiding")
     if args.plot:
         try:
             _check_matplotlib()
@@ -311,11 +318,13 @@ def _run_aided(args: argparse.Namespace, true_layout: tuple | None) -> int:
             return _usage(f"--{opt} does not combine with --aiding")
     if args.calibrate:
         return _usage("--calibrate does not combine with --aiding (the filter aligns itself)")
+    if args.scale_rw is not None and not (math.isfinite(args.scale_rw) and args.scale_rw >= 0):
+        return _usage(f"--scale-rw must be ≥ 0, got {args.scale_rw}")
     try:
         res = sim_aided.run(
             args.scenario, args.errors, runs=args.runs, seed=args.seed, kinds=kinds,
             odometer=args.odometer, heading_sd_deg=args.heading_sd, fix_sd_m=args.face_end_sd,
-            true_layout=true_layout, smooth=args.smooth,
+            true_layout=true_layout, smooth=args.smooth, odo_scale_rw=args.scale_rw,
         )
     except sim_aided.AidedSimError as exc:
         return _usage(str(exc))

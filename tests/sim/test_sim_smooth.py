@@ -123,21 +123,27 @@ def test_the_recording_is_what_the_filter_computed(monkeypatch) -> None:
         dx = rec.feedback_sum(k)
         np.testing.assert_allclose(dx[:, eskf.POS], rec.d_prior[k] - nom["d"][:, k],
                                    atol=1e-12)
-        # q⁺ = rot(−ε) q⁻ for the interval's ε.
+        # q⁺ = rot(−ε) q⁻ for the interval's ε; several updates' rotations add to first order
+        # (what is left is of the order of their products, the square of the step).
         q_step = att.quat_mul_array(rec.q_prior[k], att.quat_conj_array(nom["q"][:, k]))
         eps = 2.0 * q_step[:, 1:] * np.sign(q_step[:, :1])
-        np.testing.assert_allclose(eps, dx[:, eskf.ATT], atol=1e-9)
+        np.testing.assert_allclose(eps, dx[:, eskf.ATT],
+                                   atol=1e-9 + np.abs(dx[:, eskf.ATT]).max() ** 2)
         fixes += int(np.abs(dx[:, eskf.POS]).max() > 0.01)
     assert fixes >= 2  # the face-end fixes are among them
 
 
-def test_navigate_smooth(tmp_path) -> None:
+def test_navigate_smooth(tmp_path, capsys) -> None:
     rec = tmp_path / "rec"
     assert cli.main(["simulate", "--scenario", MINI, "--errors", "adis16448", "--seed", "3",
                      "--calibrate", "0", "--export", str(rec)]) == 0
     fwd, smo = tmp_path / "fwd", tmp_path / "smo"
+    capsys.readouterr()
     assert cli.main(["navigate", str(rec), "--out", str(fwd), "--quiet"]) == 0
-    assert cli.main(["navigate", str(rec), "--out", str(smo), "--smooth", "--quiet"]) == 0
+    assert capsys.readouterr().err == ""
+    assert cli.main(["navigate", str(rec), "--out", str(smo), "--smooth"]) == 0
+    err = capsys.readouterr().err
+    assert "forward filter: 100 %" in err and "smoother: 100 %" in err and "(smoothed)" in err
 
     def load(p):
         with p.open() as fh:
@@ -152,21 +158,12 @@ def test_navigate_smooth(tmp_path) -> None:
     np.testing.assert_array_equal(f[:, 17], s[:, 17])  # chainage: the forward odometer's
     assert np.all(s[:, 10:17] <= f[:, 10:17] * (1 + 1e-6) + 1e-9)  # smoothed σ ≤ forward σ
     idx = np.searchsorted(truth[:, 0], s[:, 0] - 1e-6)
-    err_f = np.abs(f[:, 7] - truth[idx, 10])  # d_e: across the face (it runs north)
-    err_s = np.abs(s[:, 7] - truth[idx, 10])
-    assert err_s.max() < 0.5 * err_f.max()
-    assert np.all(err_s < 4.0 * s[:, 10] + 0.01)
-
-
-def test_navigate_smooth_reports_progress_unless_quiet(tmp_path, capsys) -> None:
-    rec = tmp_path / "rec"
-    assert cli.main(["simulate", "--scenario", "straight", "--errors", "mpu6050",
-                     "--export", str(rec)]) == 0
-    capsys.readouterr()
-    assert cli.main(["navigate", str(rec), "--out", str(tmp_path / "n"), "--smooth",
-                     "--aiding", "zupt,nhc,odometer"]) == 0
-    err = capsys.readouterr().err
-    assert "forward filter: 100 %" in err and "smoother: 100 %" in err
-    assert cli.main(["navigate", str(rec), "--out", str(tmp_path / "q"), "--smooth",
-                     "--aiding", "zupt,nhc,odometer", "--quiet"]) == 0
-    assert capsys.readouterr().err == ""
+    for col, tcol in ((7, 10), (8, 11), (9, 12)):  # d_e, d_n, d_u
+        err_s = np.abs(s[:, col] - truth[idx, tcol])
+        assert np.all(err_s < 4.0 * s[:, col + 3] + 0.01), col
+    # Along the face (it runs north) and in height the live solution learns the odometer's
+    # scale and the heights only at the far end's fix; the smoothed one has it all along.
+    for col, tcol in ((8, 11), (9, 12)):
+        err_f = np.abs(f[:, col] - truth[idx, tcol])
+        err_s = np.abs(s[:, col] - truth[idx, tcol])
+        assert err_s.max() < 0.5 * err_f.max(), col
