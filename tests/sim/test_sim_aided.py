@@ -121,6 +121,8 @@ def test_navigate_without_odometer_refuses_zupt(recording_dir, tmp_path, capsys)
     (bare / "meta.json").write_text(json.dumps(meta))
     for k in range(1, 5):
         (bare / f"unit{k}.csv").write_bytes((recording_dir / f"unit{k}.csv").read_bytes())
-    rc = cli.main(["navigate", str(bare), "--out", str(tmp_path / "o"), "--aiding", "zupt"])
+    # --quiet: no progress lines, so the error is all there is on stderr.
+    rc = cli.main(["navigate", str(bare), "--out", str(tmp_path / "o"), "--aiding", "zupt",
+                   "--quiet"])
     err = capsys.readouterr().err
     assert rc == 2 and "odometer" in err and len(err.strip().splitlines()) == 1
