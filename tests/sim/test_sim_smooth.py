@@ -167,3 +167,11 @@ def test_navigate_smooth(tmp_path, capsys) -> None:
         err_f = np.abs(f[:, col] - truth[idx, tcol])
         err_s = np.abs(s[:, col] - truth[idx, tcol])
         assert err_s.max() < 0.5 * err_f.max(), col
+
+
+@pytest.mark.parametrize("args", [["--smooth"], ["--scale-rw", "1e-5"],
+                                  ["--aiding", "zupt", "--scale-rw", "-1"]])
+def test_simulate_smooth_options_are_checked(args, capsys) -> None:
+    rc = cli.main(["simulate", "--scenario", "shuttle", "--errors", "none", *args])
+    err = capsys.readouterr().err
+    assert rc == 2 and len(err.strip().splitlines()) == 1 and "--" in err
