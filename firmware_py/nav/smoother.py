@@ -59,8 +59,8 @@ class Recorder:
     """What the smoother needs of each filter interval of a ``Navigator`` (module doc).
 
     Set ``navigator.recorder = Recorder(navigator)`` before the first interval; the navigator
-    then calls ``prior``, ``feedback`` and ``posterior`` every interval. About 1.9 kB per run
-    and interval (a 62-minute pass at 2 Hz: 14 MB per run).
+    then calls ``prior``, ``feedback`` and ``posterior`` every interval. About 2 kB (253
+    numbers) per run and interval (a 62-minute pass at 2 Hz: 15 MB per run).
     """
 
     def __init__(self, nav: aided.Navigator) -> None:
