@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from firmware_py.nav import aided, eskf, fusion
+from firmware_py.nav import aided, eskf, fusion, smoother
 from firmware_py.nav import attitude as att
 from firmware_py.sim import SimError, inverse, scenarios
 from firmware_py.sim import errors as sim_errors
@@ -80,7 +80,10 @@ class AidedResult:
     filter's 1σ of the same; ``odometer_err`` (R,E) the scale-corrected odometer distance
     minus the true one (m); ``counts`` the measurements applied/gated per kind; ``scale`` (R,)
     the final odometer-scale estimate (the truth is the model's ``scale_error``);
-    ``odometer_ok`` (R,E) whether the odometer was admitted to aiding after each interval."""
+    ``odometer_ok`` (R,E) whether the odometer was admitted to aiding after each interval.
+    With ``smooth``: ``err_smooth``/``sigma_smooth`` the same for the RTS-smoothed solution
+    (``nav.smoother``); ``mid_face`` the filter intervals at which the machine passes the
+    middle of the face."""
 
     scenario: str
     preset: str
@@ -94,6 +97,9 @@ class AidedResult:
     counts: dict[str, aided.Counts]
     scale: dict[str, np.ndarray]
     odometer_ok: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
+    err_smooth: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
+    sigma_smooth: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
+    mid_face: tuple[int, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -116,6 +122,8 @@ class _Job:
     true_layout: tuple | None
     odometer_faults: tuple = ()
     calibrated: bool = False
+    smooth: bool = False
+    odo_scale_rw: float | None = None
 
 
 def run(
@@ -139,6 +147,8 @@ def run(
     workers: int | None = None,
     odometer_faults: tuple = (),
     calibrated: bool = False,
+    smooth: bool = False,
+    odo_scale_rw: float | None = None,
 ) -> AidedResult:
     """Monte Carlo of the aided solution(s). Raises ``AidedSimError`` and the scenario's,
     preset's and filter's own errors for bad input.
@@ -152,6 +162,9 @@ def run(
     session of the same units: their true mountings and constant errors, a record of its
     own) and the calibration is applied to their samples before fusion, as the service
     applies its ``[calibration] file``.
+    ``smooth``: also the backward RTS smoother's solution (``nav.smoother.smooth``).
+    ``odo_scale_rw``: the filter's odometer-scale random walk (1/√s) instead of the one the
+    odometer model's slip starts with.
     """
     if runs < 1:
         raise AidedSimError(f"runs must be ≥ 1, got {runs}")
@@ -163,7 +176,7 @@ def run(
     jobs = [
         _Job(scenario, preset, name, runs, seed, frozenset(kinds), odo_model, heading_sd_deg,
              align_s, fix_sd_m, nhc_sd_mps, rate_hz, static_lead_s, odo_scale_sd, layout,
-             true_layout, tuple(odometer_faults), calibrated)
+             true_layout, tuple(odometer_faults), calibrated, smooth, odo_scale_rw)
         for name in solutions
     ]
     n_workers = min(len(jobs), workers or os.cpu_count() or 1)
@@ -181,11 +194,15 @@ def run(
         {j.solution: p[4] for j, p in zip(jobs, parts, strict=True)},
         {j.solution: p[5] for j, p in zip(jobs, parts, strict=True)},
         {j.solution: p[6] for j, p in zip(jobs, parts, strict=True)},
+        {j.solution: p[7][0] for j, p in zip(jobs, parts, strict=True) if p[7]},
+        {j.solution: p[7][1] for j, p in zip(jobs, parts, strict=True) if p[7]},
+        parts[0][8],
     )
 
 
 def _solve(job: _Job) -> tuple:
-    """One solution for all runs → (t_ep, err, sigma, odometer_err, counts, scale, odo_ok)."""
+    """One solution for all runs → (t_ep, err, sigma, odometer_err, counts, scale, odo_ok,
+    (smoothed err, sigma) or (), mid-face intervals)."""
     rate_hz = job.rate_hz
     model = sim_errors.get_preset(job.preset)
     odo_model = job.odometer
@@ -216,6 +233,8 @@ def _solve(job: _Job) -> tuple:
         scale_sd = max(abs(odo_model.scale_error), 1e-3)
     # Slip while cutting wanders the scale: a Gauss–Markov of σ, τ starts as σ√(2/τ) per √s.
     scale_rw = max(odo_model.slip_sd * math.sqrt(2.0 / odo_model.slip_tau_s), 1e-5)
+    if job.odo_scale_rw is not None:
+        scale_rw = job.odo_scale_rw
     p = dataclasses.replace(filter_params(model, n_units, rate_hz), odo_scale_rw=scale_rw)
     kinds = job.kinds
     cfg = aided.AidingConfig(
@@ -262,6 +281,8 @@ def _solve(job: _Job) -> tuple:
         odometer_m=odo[:, i0],
         face_ends_enu_m=np.stack(surveyed) if "fixes" in kinds else None,
     )
+    if job.smooth:
+        nav.recorder = smoother.Recorder(nav)
     runs = job.runs
     q = np.empty((runs, n_ep, 4))
     v = np.empty((runs, n_ep, 3))
@@ -280,9 +301,16 @@ def _solve(job: _Job) -> tuple:
         odo_ok[:, e] = nav.odometer_ok
     idx = np.arange(i0 + c, stop + 1, c)
     err, sigma = _errors(truth, idx, q, v, d, sig, cov_d)
+    smoothed: tuple = ()
+    if job.smooth:
+        sm = smoother.smooth(nav.recorder)
+        nav.recorder = None
+        smoothed = _errors(truth, idx, sm.state["q"], sm.state["v"], sm.state["d"],
+                           sm.sigma[..., :9], sm.cov_pos[..., 0:2, 0:2])
     true_odo = sim_odometer.true_distance(truth, odo_model.lever_arm_m)
     odo_err = ch - (true_odo[idx] - true_odo[i0])[None, :]
-    return truth.t_s[idx], err, sigma, odo_err, nav.counts, nav.scale.copy(), odo_ok
+    return (truth.t_s[idx], err, sigma, odo_err, nav.counts, nav.scale.copy(), odo_ok,
+            smoothed, _mid_face(truth, idx))
 
 
 def _calibrated(
@@ -305,6 +333,18 @@ def _calibrated(
         out_g[k] = np.stack(gk, axis=-1)
         out_a[k] = np.stack(ak, axis=-1)
     return out_g, out_a
+
+
+def _mid_face(truth: scenarios.Trajectory, idx: np.ndarray) -> tuple[int, ...]:
+    """The filter intervals (indices into ``idx``) at which the machine passes the middle of
+    the face (half-way between its first two ends, along the face), moving."""
+    if len(truth.face_ends) < 2:
+        return ()
+    u = _face_direction(truth)
+    a, b = (np.asarray(truth.face_ends[i].enu_m, dtype=float) for i in (0, 1))
+    mid = 0.5 * (a[:2] + b[:2]) @ u[:2]
+    s = truth.d_enu[idx][:, :2] @ u[:2] - mid
+    return tuple(int(i) + 1 for i in np.flatnonzero(np.sign(s[:-1]) != np.sign(s[1:])))
 
 
 def _face_ends(truth: scenarios.Trajectory, sd_m: float) -> tuple[aided.FaceEnd, ...]:
@@ -390,9 +430,58 @@ def summary(res: AidedResult) -> dict[str, object]:
         sol["odometer_scale"] = res.scale[name].tolist()
         sol["applied"] = {k: v.tolist() for k, v in res.counts[name].applied.items()}
         sol["gated"] = {k: v.tolist() for k, v in res.counts[name].gated.items()}
+        if name in res.err_smooth:
+            sol["smoothed"] = _smooth_summary(res, name)
         sols[name] = sol
     out["solutions"] = sols
     return out
+
+
+def _smooth_summary(res: AidedResult, name: str) -> dict[str, object]:
+    """The smoothed solution against the live one over the whole pass: per quantity the RMS
+    over runs and intervals of each's error, the largest RMS over runs along the pass, the
+    smoothed σ's RMS and the normalised error's RMS, and both at the middle of the face."""
+    live, err, sd = res.err[name], res.err_smooth[name], res.sigma_smooth[name]
+    out: dict[str, object] = {}
+    mid = list(res.mid_face)
+    for key, i in _COLUMNS:
+        out[key] = {
+            "rms_along_pass": float(np.sqrt(np.mean(err[..., i] ** 2))),
+            "max_rms_along_pass": float(np.sqrt(np.mean(err[..., i] ** 2, axis=0)).max()),
+            "live_rms_along_pass": float(np.sqrt(np.mean(live[..., i] ** 2))),
+            "sigma_rms": float(np.sqrt(np.mean(sd[..., i] ** 2))),
+            "normalised_rms": float(np.sqrt(np.mean((err[..., i] / sd[..., i]) ** 2))),
+            "mid_face": [
+                {"t_s": float(res.t_s[k]),
+                 "live_rms": float(np.sqrt(np.mean(live[:, k, i] ** 2))),
+                 "rms": float(np.sqrt(np.mean(err[:, k, i] ** 2)))}
+                for k in mid
+            ],
+        }
+    return out
+
+
+def format_smoothed(obj: dict) -> str:
+    """The smoothed block of ``summary`` (``simulate --smooth``), one table per solution."""
+    lines = []
+    for n in [n for n in SOLUTIONS if n in obj["solutions"]]:
+        sm = obj["solutions"][n].get("smoothed")
+        if not sm:
+            continue
+        lines.append(
+            f"{n}, smoothed (RTS) against live, whole pass: RMS over runs and intervals "
+            "(live, smoothed) | smoothed: largest RMS along the pass, 1σ RMS, RMS of error/σ | "
+            "at mid-face (t s): live → smoothed RMS")
+        for key, _ in _COLUMNS:
+            c = sm[key]
+            mid = "  ".join(f"{m['t_s']:.0f}: {m['live_rms']:.3f} → {m['rms']:.3f}"
+                            for m in c["mid_face"])
+            lines.append(
+                f"{key:15}{c['live_rms_along_pass']:>9.3f}{c['rms_along_pass']:>9.3f} |"
+                f"{c['max_rms_along_pass']:>9.3f}{c['sigma_rms']:>9.3f}"
+                f"{c['normalised_rms']:>7.2f} | {mid}".rstrip()
+            )
+    return "\n".join(lines)
 
 
 def format_summary(obj: dict) -> str:
@@ -423,4 +512,7 @@ def format_summary(obj: dict) -> str:
         row += f"{sols[n]['odometer_distance']['rms']:>11.3f}{'':19}"
     lines.append(row.rstrip())
     lines.append("angles in degrees, displacements in metres; max: largest RMS along the pass")
+    smoothed = format_smoothed(obj)
+    if smoothed:
+        lines.append(smoothed)
     return "\n".join(lines)
