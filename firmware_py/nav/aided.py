@@ -248,6 +248,7 @@ class Navigator:
         self._odometer_health_init()
         # ``nav.smoother.Recorder`` when a smoother is to run after the pass; None: no cost.
         self.recorder: Recorder | None = None
+        self.history: strapdown.NavHistory | None = None  # the last interval's integration
         self._arrays_from_states()
 
     # -- nominal state as arrays ---------------------------------------------------------
@@ -317,6 +318,7 @@ class Navigator:
             self._states, g, a, self.dt)
         if hist.q.shape != (r, c + 1, 4):
             raise NavInputError(f"epoch: history must be ({r}, {c + 1}, …), got {hist.q.shape}")
+        self.history = hist  # before this interval's updates
         self.q = hist.q[:, -1].copy()
         self.v = hist.v_enu[:, -1].copy()
         self.lat = hist.lat_rad[:, -1].copy()
@@ -598,11 +600,14 @@ class Navigator:
         near = ready & (dist[np.arange(self.r), end] <= cfg.fix_window_m)
         if not near.any():
             return near
-        # A pass ends at each arrival at the other end; the face advances one web per pass.
+        # A pass ends at each arrival at the other end (the start stands at an end: chainage
+        # 0). The configured ends are those of the first pass, and each later pass snakes one
+        # web over: the arrival that ends pass p (``passes`` = p + 1) is p webs on.
         self.passes = self.passes + (near & (self._last_end >= 0) & (end != self._last_end))
         self._last_end = np.where(near, end, self._last_end)
         base = self._ends_enu[np.arange(self.r), end]
-        fix = base + self.passes[:, None] * np.asarray(cfg.web_enu_m, dtype=float)
+        webs = np.maximum(self.passes - 1, 0)
+        fix = base + webs[:, None] * np.asarray(cfg.web_enu_m, dtype=float)
         # A survey sd of 0 means exact; the update still needs a positive variance.
         sd = np.maximum([cfg.face_ends[e].sd_m for e in end], _FIX_SD_FLOOR_M)
         m = aiding.position_fix(self.d, fix, sd)
