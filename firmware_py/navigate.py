@@ -11,6 +11,9 @@ recording's ``meta.json`` ``navigate`` key (the service's own settings, written 
 ``telemetry-log export``) or else ``DEFAULTS``.
 With ``--smooth`` the forward pass is followed by the backward RTS smoother (``nav.smoother``)
 and the rows carry the smoothed solution and its smoothed 1σ.
+With ``--every-sample`` it writes one row per sample instead, as the service streams its
+poses: the samples inside an interval carry the strapdown from the previous interval's
+corrected state (and that interval's σ and chainage), the interval's last the corrected state.
 
 Exit codes: 0 ok; 1 runtime error (unreadable files, output not writable); 2 usage error (bad
 option, a recording that breaks the format, aiding that the recording cannot support).
@@ -69,6 +72,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--smooth", action="store_true",
                         help="after the forward filter, a backward RTS smoother over the whole "
                         "recording: the rows carry the smoothed solution and its smoothed 1σ")
+    parser.add_argument("--every-sample", action="store_true",
+                        help="one row per sample, as the service streams poses (default: one "
+                        "per filter interval); not with --smooth")
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
 
@@ -110,6 +116,8 @@ def run(args: argparse.Namespace) -> int:
                    ("--odometer-sd", args.odometer_sd), ("--scale-sd", args.scale_sd)):
         if not (math.isfinite(v) and v > 0):
             return _usage(f"{opt} must be > 0, got {v}")
+    if args.every_sample and args.smooth:
+        return _usage("--every-sample applies to the forward solution only, not with --smooth")
     say = (lambda msg: None) if args.quiet else (lambda msg: print(f"{PROG}: {msg}",
                                                                      file=sys.stderr))
     out = Path(args.out)
@@ -120,7 +128,8 @@ def run(args: argparse.Namespace) -> int:
         return 1
     try:
         traj = navigate(rec, kinds, args.errors, args.align_s, args.nhc_sd, args.odometer_sd,
-                        args.scale_sd, smooth=args.smooth, say=say)
+                        args.scale_sd, smooth=args.smooth, every_sample=args.every_sample,
+                        say=say)
     except (NavError, ValueError) as exc:
         return _usage(str(exc))
     path = out / "trajectory.csv"
@@ -143,6 +152,7 @@ def navigate(
     scale_sd: float,
     *,
     smooth: bool = False,
+    every_sample: bool = False,
     say: Callable[[str], None] = lambda msg: None,
 ) -> np.ndarray:
     """The aided solution of a recording → (E, 18) rows of ``TRAJECTORY_COLUMNS``, one per
@@ -194,16 +204,28 @@ def navigate(
         nav.recorder = smoother.Recorder(nav)
     c = nav.samples_per_epoch
     n_ep = (n - i0) // c
-    rows = np.empty((n_ep, len(TRAJECTORY_COLUMNS)))
+    per = c if every_sample else 1  # rows per interval
+    rows = np.empty((n_ep * per, len(TRAJECTORY_COLUMNS)))
     tenths = {max(1, round(n_ep * j / 10)): 10 * j for j in range(1, 11)}
+    s, chain = nav.sigma()[0], nav.chainage_m[0]
     for e in range(n_ep):
         lo = i0 + e * c
         nav.epoch(wb[None, lo:lo + c], fb[None, lo:lo + c],
                   None if odo is None else odo[lo + c - 1:lo + c])
+        if every_sample:
+            h = nav.history
+            ang = np.degrees(att.angles_from_quat_array(h.q[0, 1:c]))
+            block = rows[e * c:e * c + c - 1]
+            block[:, 0] = h.t_s[1:c]
+            block[:, 1:4] = ang
+            block[:, 4:7] = h.v_enu[0, 1:c]
+            block[:, 7:10] = h.d_enu[0, 1:c]
+            block[:, 10:17] = (*s[0:3], *s[3:6], math.degrees(s[8]))
+            block[:, 17] = chain
         ang = np.degrees(att.angles_from_quat_array(nav.q))[0]
-        s = nav.sigma()[0]
-        rows[e] = (nav.t_s, *ang, *nav.v[0], *nav.d[0], *s[0:3], *s[3:6], math.degrees(s[8]),
-                   nav.chainage_m[0])
+        s, chain = nav.sigma()[0], nav.chainage_m[0]
+        rows[e * per + per - 1] = (nav.t_s, *ang, *nav.v[0], *nav.d[0], *s[0:3], *s[3:6],
+                                   math.degrees(s[8]), chain)
         if e + 1 in tenths:
             say(f"forward filter: {tenths[e + 1]:3d} % ({nav.t_s:.0f} s)")
     if smooth and n_ep:

@@ -11,6 +11,7 @@ from firmware_py.cli import main as shearer_ins
 from host.attitude import heading_pitch_roll_deg
 from host.session import load_pose
 from host.telemetry_log import main as telemetry_log
+from protocol import FILTER_EPOCH
 
 AIDING = "zupt,nhc,odometer,fixes"
 
@@ -32,17 +33,30 @@ def test_bench_export_navigate_profile_and_the_recorded_solution_matches_offline
     err = capsys.readouterr().err
     assert "0 gaps" in err, err
     assert shearer_ins(["navigate", str(d), "--aiding", AIDING, "--out", str(n)]) == 0
+    assert shearer_ins(["navigate", str(d), "--aiding", AIDING, "--every-sample", "--quiet",
+                        "--out", str(tmp_path / "every")]) == 0
     assert shearer_ins(["profile", str(n / "trajectory.csv"), "--min-pass", "0.01",
                         "--out", str(p)]) == 0
     capsys.readouterr()
     rows = list(csv.DictReader((p / "pass-01" / "profile.csv").open()))
     assert len(rows) > 3 and float(rows[-1]["chainage_m"]) > 3.0
 
-    # The solution telemetry-log recorded against navigate's of the same data, row by row.
+    # The solution telemetry-log recorded against navigate's of the same data. The service
+    # lands each interval's correction a few cycles after the interval's end (its filter work
+    # is spread over cycles), in the frame flagged FILTER_EPOCH: from there on it is on the
+    # corrected track, which navigate --every-sample writes for every sample.
     pose = load_pose(s)
-    traj = np.loadtxt(n / "trajectory.csv", delimiter=",", skiprows=1, ndmin=2)
-    i = np.searchsorted(pose["t_s"], traj[:, 0])
-    assert np.array_equal(pose["t_s"][i], traj[:, 0])  # every interval end has its pose
+    every = np.loadtxt(tmp_path / "every" / "trajectory.csv", delimiter=",", skiprows=1,
+                       ndmin=2)
+    per_interval = np.loadtxt(n / "trajectory.csv", delimiter=",", skiprows=1, ndmin=2)
+    ends = np.searchsorted(every[:, 0], per_interval[:, 0])
+    assert np.array_equal(every[ends], per_interval)  # its interval ends are the default rows
+    landed = np.flatnonzero(((pose["flags"].astype(int) & FILTER_EPOCH) != 0)
+                            & (pose["t_s"] <= every[-1, 0] + 1e-6))
+    assert len(landed) >= len(per_interval) - 2
+    j = np.searchsorted(every[:, 0], pose["t_s"][landed] - 1e-6)
+    assert np.allclose(every[j, 0], pose["t_s"][landed], atol=1e-9, rtol=0)
+    traj, i = every[j], landed
     for col, name in ((7, "d_e_m"), (8, "d_n_m"), (9, "d_u_m"), (4, "v_e_mps"), (5, "v_n_mps"),
                       (6, "v_u_mps")):
         rec = pose[name][i]
