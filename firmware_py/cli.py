@@ -10,11 +10,10 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
-import os
-import select
 import sys
 
 from firmware_py import __version__
+from host.stdout import reader_gone
 
 COMMANDS: dict[str, str] = {
     "bench": "firmware_py.bench",
@@ -83,10 +82,9 @@ def main(argv: list[str] | None = None) -> int:
         sys.stdout.flush()  # here, where a closed pipe can still be told apart
         return rc
     except BrokenPipeError:
-        if not _stdout_closed():
+        if not reader_gone():
             raise
         # `| head`: the reader has what it wanted. End quietly, as other Unix tools do.
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
     except KeyboardInterrupt:
         print("shearer-ins: interrupted", file=sys.stderr)
@@ -103,15 +101,6 @@ def main(argv: list[str] | None = None) -> int:
               "(--debug shows where)", file=sys.stderr)
         return 1
 
-
-def _stdout_closed() -> bool:
-    """stdout is a pipe whose reader has gone (poll reports an error on its write end)."""
-    try:
-        p = select.poll()
-        p.register(sys.stdout.fileno(), 0)
-        return any(ev & select.POLLERR for _fd, ev in p.poll(0))
-    except (OSError, ValueError):
-        return False
 
 
 if __name__ == "__main__":

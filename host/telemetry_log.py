@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import logging
 import os
-import select
 import signal
 import sys
 from collections.abc import Callable
@@ -36,6 +35,7 @@ from host.session import (
     list_parts,
     summarize,
 )
+from host.stdout import reader_gone
 from protocol import DEFAULT_BAUD, DecoderStats, PoseV2
 
 log = logging.getLogger(__name__)
@@ -559,10 +559,9 @@ def main(
         sys.stdout.flush()  # here, where a closed pipe can still be told apart
         return rc
     except BrokenPipeError:
-        if not _stdout_closed():
+        if not reader_gone():
             raise
         # `| head`: the reader has what it wanted (the session is written). End quietly.
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return EXIT_OK
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted", file=sys.stderr)
@@ -582,15 +581,6 @@ def main(
               file=sys.stderr)  # fmt: skip
         return EXIT_ERROR
 
-
-def _stdout_closed() -> bool:
-    """stdout is a pipe whose reader has gone (poll reports an error on its write end)."""
-    try:
-        p = select.poll()
-        p.register(sys.stdout.fileno(), 0)
-        return any(ev & select.POLLERR for _fd, ev in p.poll(0))
-    except (OSError, ValueError):
-        return False
 
 
 if __name__ == "__main__":
