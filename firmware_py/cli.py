@@ -11,6 +11,7 @@ import argparse
 import importlib
 import logging
 import sys
+from pathlib import Path
 
 from firmware_py import __version__
 from host.stdout import reader_gone
@@ -101,6 +102,18 @@ def main(argv: list[str] | None = None) -> int:
               "(--debug shows where)", file=sys.stderr)
         return 1
 
+
+
+def make_output_dir(prog: str, option: str, path: str | Path) -> Path | None:
+    """``path`` created (parents too) for a command's output; None, with the one-line error
+    naming the option on stderr, when it cannot be (the command then exits 1)."""
+    out = Path(path)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        print(f"{prog}: error: {option} {out}: {exc.strerror or exc}", file=sys.stderr)
+        return None
+    return out
 
 
 if __name__ == "__main__":

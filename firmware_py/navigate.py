@@ -26,11 +26,11 @@ import csv
 import math
 import sys
 from collections.abc import Callable
-from pathlib import Path
 
 import numpy as np
 
 from firmware_py import recording
+from firmware_py.cli import make_output_dir
 from firmware_py.nav import aided, fusion, smoother
 from firmware_py.nav import attitude as att
 from firmware_py.nav.errors import NavError
@@ -120,11 +120,8 @@ def run(args: argparse.Namespace) -> int:
         return _usage("--every-sample applies to the forward solution only, not with --smooth")
     say = (lambda msg: None) if args.quiet else (lambda msg: print(f"{PROG}: {msg}",
                                                                      file=sys.stderr))
-    out = Path(args.out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        print(f"{PROG}: error: --out {out}: {exc.strerror or exc}", file=sys.stderr)
+    out = make_output_dir(PROG, "--out", args.out)
+    if out is None:
         return 1
     try:
         traj = navigate(rec, kinds, args.errors, args.align_s, args.nhc_sd, args.odometer_sd,

@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from firmware_py import recording
+from firmware_py.cli import make_output_dir
 from firmware_py.navigate import TRAJECTORY_COLUMNS
 
 HELP = "the face profile of a trajectory: offset, height, pitch, roll per pass (+ plots)"
@@ -440,11 +441,8 @@ def run(args: argparse.Namespace) -> int:
                                             args.min_pass)
     except ProfileError as exc:
         return _usage(str(exc))
-    out = Path(args.out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        print(f"{PROG}: error: --out {out}: {exc.strerror or exc}", file=sys.stderr)
+    out = make_output_dir(PROG, "--out", args.out)
+    if out is None:
         return 1
     say(f"{PROG}: reference line {line.names[0]}→{line.names[1]} ({line.length_m:.2f} m) "
         f"from {line.source}")

@@ -13,6 +13,7 @@ import math
 import sys
 from pathlib import Path
 
+from firmware_py.cli import make_output_dir
 from firmware_py.nav import aided as aided_nav
 from firmware_py.nav import fusion
 from firmware_py.sim import SimError, evaluate, odometer, scenarios
@@ -279,12 +280,9 @@ def run(args: argparse.Namespace) -> int:
         except SimError as exc:
             print(f"{PROG}: error: {exc}", file=sys.stderr)
             return 1
-    if args.export:
-        try:  # before the work: a bad directory should not cost a simulation
-            Path(args.export).mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            print(f"{PROG}: error: --export {args.export}: {exc.strerror or exc}", file=sys.stderr)
-            return 1
+    # Before the work: a bad directory should not cost a simulation.
+    if args.export and make_output_dir(PROG, "--export", args.export) is None:
+        return 1
     mc = evaluate.monte_carlo(
         args.scenario,
         args.errors,
