@@ -25,7 +25,7 @@ import argparse
 import csv
 import math
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Generator
 
 import numpy as np
 
@@ -171,9 +171,18 @@ def navigate(
                              "must stand for the alignment (shorten --align-s)")
     elif kinds & {"zupt", "odometer", "fixes"}:
         raise ValueError("--aiding: zupt, odometer and fixes need odometer.csv in the recording")
-    units = rec.gyro_rps.shape[0]
-    wb, fb = fusion.fuse_array(rec.gyro_rps, rec.accel_mps2, rec.rotations.tolist(),
-                               rec.lever_arms_m.tolist(), rate)
+    # The filter's noise figures are for the units that started (the service's count): those
+    # with a sample in the alignment.
+    units = (rec.n_units if rec.present is None
+             else max(1, int(rec.present[:, :i0].any(axis=1).sum())))
+    # The service's fusion, cycle by cycle: the units it fused (present, not excluded), each
+    # unit's held residual removed, re-estimated at the alignment and at every stand.
+    cycles = _Cycles(rec)
+    wb = np.empty((i0, 3))
+    fb = np.empty((i0, 3))
+    for i in range(i0):
+        wb[i], fb[i] = cycles.fuse(True)
+    cycles.end_alignment(say)
     model = sim_errors.get_preset(preset)
     params = sim_aided.filter_params(model, units, rate)
     start = aided.align_start(
@@ -204,11 +213,19 @@ def navigate(
     per = c if every_sample else 1  # rows per interval
     rows = np.empty((n_ep * per, len(TRAJECTORY_COLUMNS)))
     tenths = {max(1, round(n_ep * j / 10)): 10 * j for j in range(1, 11)}
-    s, chain = nav.sigma()[0], nav.chainage_m[0]
-    for e in range(n_ep):
-        lo = i0 + e * c
-        nav.epoch(wb[None, lo:lo + c], fb[None, lo:lo + c],
-                  None if odo is None else odo[lo + c - 1:lo + c])
+    prev = [nav.sigma()[0], nav.chainage_m[0]]  # the σ and chainage the samples carry
+    done = [0]  # intervals completed
+    # Stands only with the odometer's stand-still decision, as the service.
+    stands = bool(kinds) and odo is not None
+
+    def completed(res: aided.EpochResult) -> None:
+        """An interval's filter work done: the residuals' interval closes (the service's
+        ``_residuals_interval``), its rows are written."""
+        if stands:
+            cycles.end_interval(bool(res.standing[0]))
+        e = done[0]
+        done[0] += 1
+        s, chain = prev
         if every_sample:
             h = nav.history
             ang = np.degrees(att.angles_from_quat_array(h.q[0, 1:c]))
@@ -220,11 +237,27 @@ def navigate(
             block[:, 10:17] = (*s[0:3], *s[3:6], math.degrees(s[8]))
             block[:, 17] = chain
         ang = np.degrees(att.angles_from_quat_array(nav.q))[0]
-        s, chain = nav.sigma()[0], nav.chainage_m[0]
+        s, chain = prev[:] = nav.sigma()[0], nav.chainage_m[0]
         rows[e * per + per - 1] = (nav.t_s, *ang, *nav.v[0], *nav.d[0], *s[0:3], *s[3:6],
                                    math.degrees(s[8]), chain)
         if e + 1 in tenths:
             say(f"forward filter: {tenths[e + 1]:3d} % ({nav.t_s:.0f} s)")
+
+    # The service's schedule (``Service._navigate_aided``): the sample that fills an interval
+    # starts its filter work, one stage per cycle from then on, so an interval completes a few
+    # cycles into the next, whose samples up to then join its stand (or not).
+    stages = _Stages(completed)
+    buf_g = np.empty((1, c, 3))
+    buf_a = np.empty((1, c, 3))
+    for e in range(n_ep):
+        lo = i0 + e * c
+        for j in range(c):
+            buf_g[0, j], buf_a[0, j] = cycles.fuse(stands)
+            stages.step()
+        stages.finish()  # more stages than an interval has cycles: all of them now
+        stages.start(nav.epoch_stages(buf_g.copy(), buf_a.copy(),
+                                      None if odo is None else odo[lo + c - 1:lo + c]))
+    stages.finish()
     if smooth and n_ep:
         sm = smoother.smooth(nav.recorder,
                              lambda k, total: say(f"smoother: {round(100 * k / total):3d} %"))
@@ -238,3 +271,78 @@ def navigate(
         rows[:, 13:16] = sg[:, 3:6]
         rows[:, 16] = np.degrees(sg[:, 8])
     return rows
+
+
+class _Cycles:
+    """The recording's rows fused one by one as the service fuses its cycles
+    (``nav.fusion.UnitResiduals.fuse``): the units the service fused (``fused_mask``)."""
+
+    BLOCK = 4096  # rows turned into Python floats at a time
+
+    def __init__(self, rec: recording.Recording) -> None:
+        self.rec = rec
+        self.mask = rec.fused_mask()
+        fus = fusion.Fusion(rec.rotations.tolist(), rec.lever_arms_m.tolist(),
+                            rate_hz=rec.rate_hz)
+        self.residuals = fusion.UnitResiduals.at_rate(fus, rec.rate_hz)
+        self.i = 0
+        self._lo = 0
+        self._g: list = []
+        self._a: list = []
+        self._m: list = []
+
+    def fuse(self, stand: bool) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """The next row fused: (body rate, specific force); ``stand``: into the residuals'
+        current interval."""
+        i = self.i
+        j = i - self._lo
+        if j >= len(self._m):
+            self._lo, j = i, 0
+            sl = slice(i, i + self.BLOCK)
+            self._g = self.rec.gyro_rps[:, sl].transpose(1, 0, 2).tolist()
+            self._a = self.rec.accel_mps2[:, sl].transpose(1, 0, 2).tolist()
+            self._m = self.mask[:, sl].T.tolist()
+        m = self._m[j]
+        if not any(m):
+            raise NavError(f"unit1.csv line {i + 2}: t_s {float(self.rec.t_s[i])!r}: no unit "
+                           "present and admitted; the service held its solution there, which "
+                           "navigate does not reproduce")
+        g = [tuple(x) if ok else None for x, ok in zip(self._g[j], m)]
+        a = [tuple(x) if ok else None for x, ok in zip(self._a[j], m)]
+        self.i = i + 1
+        return self.residuals.fuse(g, a, stand=stand)
+
+    def end_alignment(self, say: Callable[[str], None]) -> None:
+        """The alignment is the first stand (``Service._end_alignment_stand``)."""
+        self.residuals.end_interval(True)
+        if not self.residuals.end_stand():
+            say("alignment: too few cycles with every unit for the per-unit residuals")
+
+    def end_interval(self, standing: bool) -> None:
+        self.residuals.end_interval(standing)
+
+
+class _Stages:
+    """A filter interval's ``Navigator.epoch_stages``, one stage per ``step``; ``done`` gets
+    the ``EpochResult`` when the last has run."""
+
+    def __init__(self, done: Callable[[aided.EpochResult], None]) -> None:
+        self.done = done
+        self.gen: Generator[None, None, aided.EpochResult] | None = None
+
+    def start(self, gen: Generator[None, None, aided.EpochResult]) -> None:
+        self.gen = gen
+        self.step()
+
+    def step(self) -> None:
+        if self.gen is None:
+            return
+        try:
+            next(self.gen)
+        except StopIteration as stop:
+            self.gen = None
+            self.done(stop.value)
+
+    def finish(self) -> None:
+        while self.gen is not None:
+            self.step()

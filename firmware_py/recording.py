@@ -11,8 +11,13 @@ feed their own data in it. A recording is a directory:
   default zeros). Any other key is kept in ``Recording.extra``.
 * ``unit1.csv`` … ``unitN.csv``: header ``t_s,gx,gy,gz,ax,ay,az``; seconds, rad/s, m/s², the
   unit's own axes; the same strictly increasing times in every file, at ``rate_hz`` without
-  gaps (no step longer than 1.5 intervals).
+  gaps (no step longer than 1.5 intervals). A unit's missing sample is its time and six empty
+  fields (``12.34,,,,,,``): the row stays, so the other units' samples of that instant count.
 * ``odometer.csv`` (optional): header ``t_s,distance_m``; the cumulative signed distance, m.
+* ``exclusions.csv`` (optional): header ``t_s,unit,event``; ``event`` ``excluded`` or
+  ``readmitted``: unit (1-based) not fused from the sample at ``t_s`` on, or fused again (the
+  service's monitor's ``unit-fault`` / ``unit-recovered`` events, written by
+  ``telemetry-log export``).
 
 ``read`` refuses anything else with a ``RecordingError`` naming the file, the line and the
 column or key.
@@ -31,6 +36,8 @@ import numpy as np
 
 UNIT_COLUMNS = ("t_s", "gx", "gy", "gz", "ax", "ay", "az")
 ODOMETER_COLUMNS = ("t_s", "distance_m")
+EXCLUSION_COLUMNS = ("t_s", "unit", "event")
+EXCLUSION_EVENTS = ("excluded", "readmitted")
 FORMAT = "shearer-ins recording 1"
 # A step between samples longer than this many intervals at rate_hz is a gap (samples missing).
 GAP_INTERVALS = 1.5
@@ -65,10 +72,22 @@ class FaceEnd:
 
 
 @dataclass(frozen=True)
+class Exclusion:
+    """From the sample at ``t_s`` on, unit ``unit`` (0-based) is not fused (``excluded``) or is
+    fused again when present (not ``excluded``)."""
+
+    t_s: float
+    unit: int
+    excluded: bool
+
+
+@dataclass(frozen=True)
 class Recording:
     """One recording in memory. Arrays: ``rotations`` (U,3,3), ``lever_arms_m`` (U,3),
     ``odometer_lever_arm_m`` (3,), ``t_s`` (N,), ``gyro_rps`` and ``accel_mps2`` (U,N,3) in unit
-    axes, ``odometer_t_s`` and ``odometer_m`` (M,) or None."""
+    axes, ``odometer_t_s`` and ``odometer_m`` (M,) or None. ``present`` (U,N) bool: which
+    samples the unit files hold (None: every one; a missing one is NaN in ``gyro_rps`` and
+    ``accel_mps2``); ``exclusions``: the service's exclusions of units, in time order."""
 
     rate_hz: float
     lat_deg: float
@@ -87,17 +106,38 @@ class Recording:
     odometer_t_s: np.ndarray | None = None
     odometer_m: np.ndarray | None = None
     extra: dict[str, Any] = field(default_factory=dict)
+    present: np.ndarray | None = None
+    exclusions: tuple[Exclusion, ...] = ()
 
     @property
     def n_units(self) -> int:
         return int(self.rotations.shape[0])
 
+    def fused_mask(self) -> np.ndarray:
+        """(U,N) bool: the samples that are fused, those present of units not excluded at
+        their time (what the service fused, for an exported session)."""
+        n = len(self.t_s)
+        mask = (np.ones((self.n_units, n), dtype=bool) if self.present is None
+                else self.present.copy())
+        out = np.zeros(self.n_units, dtype=bool)
+        since = np.zeros(self.n_units, dtype=int)
+        for e in self.exclusions:
+            i = int(np.searchsorted(self.t_s, e.t_s, side="left"))
+            if out[e.unit]:
+                mask[e.unit, since[e.unit]:i] = False
+            out[e.unit], since[e.unit] = e.excluded, i
+        for k in np.flatnonzero(out):
+            mask[k, since[k]:] = False
+        return mask
+
 
 # --- writing --------------------------------------------------------------------------------
 
 
-def write_csv(path: Path, header: tuple[str, ...], data: np.ndarray) -> None:
-    """``%.17g`` round-trips every double exactly; one formatting call for the whole table."""
+def write_csv(path: Path, header: tuple[str, ...], data: np.ndarray,
+              present: np.ndarray | None = None) -> None:
+    """``%.17g`` round-trips every double exactly; one formatting call per block of rows.
+    ``present`` (rows,) bool: a row not present is its first column and empty fields."""
     data = np.asarray(data, dtype=float)
     n, k = data.shape
     row = ",".join(["%.17g"] * k) + "\n"
@@ -106,7 +146,11 @@ def write_csv(path: Path, header: tuple[str, ...], data: np.ndarray) -> None:
         step = 100_000
         for i in range(0, n, step):
             block = data[i : i + step]
-            fh.write((row * len(block)) % tuple(block.ravel().tolist()))
+            if present is None or present[i : i + step].all():
+                fh.write((row * len(block)) % tuple(block.ravel().tolist()))
+                continue
+            for r, ok in zip(block.tolist(), present[i : i + step].tolist()):
+                fh.write(row % tuple(r) if ok else f"{r[0]:.17g}" + "," * (k - 1) + "\n")
 
 
 def meta_dict(rec: Recording) -> dict[str, Any]:
@@ -160,7 +204,13 @@ def write(rec: Recording, directory: str | Path) -> Path:
     (out / "meta.json").write_text(_dumps(meta_dict(rec)) + "\n")
     for k in range(rec.n_units):
         data = np.column_stack((rec.t_s, rec.gyro_rps[k], rec.accel_mps2[k]))
-        write_csv(out / f"unit{k + 1}.csv", UNIT_COLUMNS, data)
+        write_csv(out / f"unit{k + 1}.csv", UNIT_COLUMNS, data,
+                  None if rec.present is None else rec.present[k])
+    if rec.exclusions:
+        with (out / "exclusions.csv").open("w", newline="") as fh:
+            fh.write(",".join(EXCLUSION_COLUMNS) + "\n")
+            for e in rec.exclusions:
+                fh.write(f"{e.t_s!r},{e.unit + 1},{EXCLUSION_EVENTS[0 if e.excluded else 1]}\n")
     if rec.odometer_m is not None:
         assert rec.odometer_t_s is not None
         data = np.column_stack((rec.odometer_t_s, rec.odometer_m))
@@ -228,6 +278,14 @@ def _read_meta(directory: Path) -> dict:
 def _read_csv(path: Path, columns: tuple[str, ...]) -> np.ndarray:
     """(rows, len(columns)) finite floats; a fast parse, then, on any trouble, the line-by-line
     check that names what is wrong."""
+    return _read_table(path, columns, False)[0]
+
+
+def _read_table(path: Path, columns: tuple[str, ...], allow_missing: bool
+                ) -> tuple[np.ndarray, np.ndarray | None]:
+    """``_read_csv``; with ``allow_missing`` a row may be its first column and empty fields
+    (a missing sample: NaN there), and the rows' mask of missing ones is returned too (None:
+    none missing)."""
     name = path.name
     try:
         raw = path.read_bytes()
@@ -241,9 +299,23 @@ def _read_csv(path: Path, columns: tuple[str, ...]) -> np.ndarray:
         raise _bad_line(name, 1, f"header {header[:80]!r}, expected {','.join(columns)!r}")
     n_lines = body.count(b"\n") + (0 if body.endswith(b"\n") or not body else 1)
     data = None
+    missing = None
+    empty = b"," * (len(columns) - 2)  # after the first column and its comma
+    if allow_missing and b",," in body:
+        lines = body.split(b"\n")[:n_lines]
+        miss = [ln.rstrip(b"\r").partition(b",")[2] == empty for ln in lines]
+        if any(miss):
+            missing = np.array(miss)
+            fill = b",nan" * (len(columns) - 1)
+            source: Any = [ln.partition(b",")[0] + fill if m else ln
+                           for ln, m in zip(lines, miss)]
     if n_lines:
         try:
-            data = np.loadtxt(path, delimiter=",", skiprows=1, comments=None, ndmin=2, dtype=float)
+            if missing is None:
+                data = np.loadtxt(path, delimiter=",", skiprows=1, comments=None, ndmin=2,
+                                  dtype=float)
+            else:
+                data = np.loadtxt(source, delimiter=",", comments=None, ndmin=2, dtype=float)
         except ValueError:
             data = None
         if data is not None and data.shape != (n_lines, len(columns)):
@@ -251,13 +323,15 @@ def _read_csv(path: Path, columns: tuple[str, ...]) -> np.ndarray:
     if data is None:
         if not n_lines:
             raise _bad(name, "no data rows after the header")
-        _locate(name, body, columns)
+        _locate(name, body, columns, allow_missing)
         raise _bad(name, "could not be parsed")  # _locate found nothing: should not happen
     bad = ~np.isfinite(data)
+    if missing is not None:
+        bad[missing, 1:] = False
     if bad.any():
         i, j = np.argwhere(bad)[0]
         raise _bad_line(name, i + 2, f"{columns[j]} {_token(body, i, j)!r} is not finite")
-    return data
+    return data, missing
 
 
 def _token(body: bytes, row: int, col: int) -> str:
@@ -265,7 +339,8 @@ def _token(body: bytes, row: int, col: int) -> str:
     return line.decode("utf-8", "replace").strip().split(",")[col].strip()
 
 
-def _locate(name: str, body: bytes, columns: tuple[str, ...]) -> None:
+def _locate(name: str, body: bytes, columns: tuple[str, ...], allow_missing: bool = False
+            ) -> None:
     lines = body.decode("utf-8", "replace").split("\n")
     if lines and not lines[-1].strip():
         lines.pop()  # the newline after the last row
@@ -275,7 +350,9 @@ def _locate(name: str, body: bytes, columns: tuple[str, ...]) -> None:
         fields = line.strip().split(",")
         if len(fields) != len(columns):
             raise _bad_line(name, i + 2, f"{len(fields)} columns, expected {len(columns)}")
-        for col, tok in zip(columns, fields, strict=True):
+        if allow_missing and not any(fields[1:]):
+            fields = fields[:1]  # a missing sample: its time only
+        for col, tok in zip(columns, fields, strict=False):
             try:
                 v = float(tok)
             except ValueError:
@@ -359,10 +436,11 @@ def read(directory: str | Path) -> Recording:
     face_ends, web = face_geometry(meta)
 
     t_s = None
-    gyro, accel = [], []
+    gyro, accel, present = [], [], []
     for k in range(len(units)):
         name = f"unit{k + 1}.csv"
-        data = _read_csv(d / name, UNIT_COLUMNS)
+        data, missing = _read_table(d / name, UNIT_COLUMNS, True)
+        present.append(None if missing is None else ~missing)
         if t_s is None:
             t_s = data[:, 0].copy()
             _times(name, t_s)
@@ -412,6 +490,11 @@ def read(directory: str | Path) -> Recording:
     elif "odometer_lever_arm_m" in meta:
         odo_arm = _array(meta["odometer_lever_arm_m"], (3,), "odometer_lever_arm_m")
 
+    exclusions = _read_exclusions(d / "exclusions.csv", len(units))
+    if any(p is not None for p in present):
+        mask = np.stack([np.ones(len(t_s), dtype=bool) if p is None else p for p in present])
+    else:
+        mask = None
     extra = {k: v for k, v in meta.items() if k not in _KNOWN}
     return Recording(
         rate_hz=rate,
@@ -431,4 +514,47 @@ def read(directory: str | Path) -> Recording:
         odometer_t_s=odo_t,
         odometer_m=odo_m,
         extra=extra,
+        present=mask,
+        exclusions=exclusions,
     )
+
+
+def _read_exclusions(path: Path, n_units: int) -> tuple[Exclusion, ...]:
+    """exclusions.csv (optional): ``t_s,unit,event`` rows in time order."""
+    if not path.exists():
+        return ()
+    name = path.name
+    try:
+        lines = path.read_text(encoding="utf-8", errors="replace").split("\n")
+    except OSError as exc:
+        raise _bad(name, exc.strerror or str(exc)) from None
+    header = lines[0].strip().lstrip("\ufeff")
+    if header != ",".join(EXCLUSION_COLUMNS):
+        raise _bad_line(name, 1, f"header {header[:80]!r}, expected "
+                        f"{','.join(EXCLUSION_COLUMNS)!r}")
+    if lines and not lines[-1].strip():
+        lines.pop()
+    out: list[Exclusion] = []
+    for i, line in enumerate(lines[1:], start=2):
+        fields = line.strip().split(",")
+        if not line.strip():
+            raise _bad_line(name, i, "empty")
+        if len(fields) != len(EXCLUSION_COLUMNS):
+            raise _bad_line(name, i, f"{len(fields)} columns, expected {len(EXCLUSION_COLUMNS)}")
+        tok_t, tok_u, tok_e = (f.strip() for f in fields)
+        try:
+            t = float(tok_t)
+        except ValueError:
+            raise _bad_line(name, i, f"t_s {tok_t!r} is not a number") from None
+        if not math.isfinite(t):
+            raise _bad_line(name, i, f"t_s {tok_t!r} is not finite")
+        if out and t < out[-1].t_s:
+            raise _bad_line(name, i, f"t_s {t!r} before the previous row's {out[-1].t_s!r}")
+        if not tok_u.isdigit() or not 1 <= int(tok_u) <= n_units:
+            raise _bad_line(name, i, f"unit {tok_u!r} is not one of 1..{n_units} (meta.json "
+                            "units)")
+        if tok_e not in EXCLUSION_EVENTS:
+            raise _bad_line(name, i, f"event {tok_e!r}, expected one of "
+                            f"{', '.join(EXCLUSION_EVENTS)}")
+        out.append(Exclusion(t, int(tok_u) - 1, tok_e == EXCLUSION_EVENTS[0]))
+    return tuple(out)

@@ -13,9 +13,12 @@ service fused, bit for bit (tests/host/test_export.py checks both against the se
 
 Nothing is papered over: a frame lost on the link (a raw sequence gap), cycles the service did
 not read (an overrun: a time step longer than the raw period), a unit missing from a cycle
-(its row cannot be written: every unit file holds the same times) and a second service run in
-the session are reported on stderr and in ``gaps.csv``; the rows that exist are written with
-their true times, and ``navigate`` refuses a recording with a gap, naming its time.
+and a second service run in the session are reported on stderr and in ``gaps.csv``; the rows
+that exist are written with their true times, and ``navigate`` refuses a recording with a gap,
+naming its time. A unit missing from a cycle is no gap (the service fused the others): its
+row is written with the sample marked missing (the time and empty fields), and the monitor's
+exclusions and readmissions of units (``unit-fault`` / ``unit-recovered`` events) go to
+``exclusions.csv``, so that ``navigate`` fuses at each sample the units the service fused.
 
 Written with the standard library and numpy only: host imports protocol and nothing else of
 ours, so the few lines of CSV and JSON of the format are written here.
@@ -48,6 +51,10 @@ FORMAT = "shearer-ins recording 1"  # docs/SIMULATION.md §5
 UNIT_HEADER = "t_s,gx,gy,gz,ax,ay,az"
 ODOMETER_HEADER = "t_s,distance_m"
 GAPS_HEADER = "kind,unit,t_start_s,t_end_s,frames"
+EXCLUSIONS_HEADER = "t_s,unit,event"
+# The monitor's events that take a unit out of the fusion and put it back (firmware_py's
+# integrity monitor; PROTOCOL.md's event kinds).
+EXCLUSION_KINDS = {"unit-fault": "excluded", "unit-recovered": "readmitted"}
 READ_BYTES = 1 << 20
 _SEQ_MOD = 1 << 32
 
@@ -73,6 +80,8 @@ class Run:
     odometer: array = field(default_factory=lambda: array("q"))
     counts: array = field(default_factory=lambda: array("q"))
     n_units: int = 0
+    # (t_ms, unit 0-based, "excluded" | "readmitted"), in the order received
+    exclusions: list[tuple[int, int, str]] = field(default_factory=list)
 
     @property
     def frames(self) -> int:
@@ -115,6 +124,9 @@ def read_runs(session_dir: Path) -> list[Run]:
                                     cur = Run(len(runs) + 1, False)
                                     runs.append(cur)
                                 cur.chunks.append((m.code, m.text))
+                            elif (m.kind in EXCLUSION_KINDS and m.unit is not None
+                                  and cur is not None):
+                                cur.exclusions.append((m.t_ms, m.unit, EXCLUSION_KINDS[m.kind]))
                         elif isinstance(m, RawArray):
                             if cur is None or (cur.frames and (m.seq - cur.seq[-1]) % _SEQ_MOD
                                                >= _SEQ_MOD // 2):
@@ -138,7 +150,7 @@ class Gap:
 
 
 def find_gaps(run: Run, period_ms: float) -> tuple[list[Gap], np.ndarray]:
-    """The run's gaps and the mask of the rows that can be written (every unit present)."""
+    """The run's gaps and the (units, frames) mask of the samples present."""
     seq = np.frombuffer(run.seq, dtype=np.int64)
     t = np.frombuffer(run.t_ms, dtype=np.int64) / 1000.0
     present = np.frombuffer(run.present, dtype=np.int64)
@@ -152,7 +164,6 @@ def find_gaps(run: Run, period_ms: float) -> tuple[list[Gap], np.ndarray]:
         else:
             skipped = max(1, round(dt_ms[i] / period_ms) - 1)
             gaps.append(Gap("skipped", None, float(t[i]), float(t[i + 1]), skipped))
-    full = (1 << run.n_units) - 1
     for k in range(run.n_units):
         miss = (present >> k & 1) == 0
         if not miss.any():
@@ -162,21 +173,28 @@ def find_gaps(run: Run, period_ms: float) -> tuple[list[Gap], np.ndarray]:
             gaps.append(Gap("unit", k + 1, float(t[a - 1]) if a else math.nan,
                             float(t[b]) if b < len(t) else math.nan, int(b - a)))
     gaps.sort(key=lambda g: (g.t_start_s if math.isfinite(g.t_start_s) else -math.inf, g.kind))
-    return gaps, present == full
+    return gaps, np.stack([(present >> k & 1) != 0 for k in range(run.n_units)])
 
 
-def _rows(data: np.ndarray) -> str:
-    """``%.17g`` round-trips every double exactly (the format's writer does the same)."""
+def _rows(data: np.ndarray, present: np.ndarray | None) -> str:
+    """``%.17g`` round-trips every double exactly (the format's writer does the same); a row
+    not ``present`` is its time and empty fields (a missing sample, docs/SIMULATION.md §5)."""
     n, k = data.shape
     row = ",".join(["%.17g"] * k) + "\n"
-    return (row * n) % tuple(data.ravel().tolist()) if n else ""
+    if present is None or present.all():
+        return (row * n) % tuple(data.ravel().tolist()) if n else ""
+    empty = "," * (k - 1) + "\n"
+    return "".join(row % tuple(r) if ok else f"{r[0]:.17g}{empty}"
+                   for r, ok in zip(data.tolist(), present.tolist()))
 
 
-def _write_csv(path: Path, header: str, data: np.ndarray) -> None:
+def _write_csv(path: Path, header: str, data: np.ndarray, present: np.ndarray | None = None
+               ) -> None:
     with path.open("w", newline="") as fh:
         fh.write(header + "\n")
         for i in range(0, len(data), 100_000):
-            fh.write(_rows(data[i : i + 100_000]))
+            fh.write(_rows(data[i : i + 100_000],
+                           None if present is None else present[i : i + 100_000]))
 
 
 def samples(run: Run, units: list[dict[str, Any]]) -> tuple[np.ndarray, np.ndarray]:
@@ -261,27 +279,33 @@ def export(session_dir: Path, out: Path, run_number: int = 1,
                           f"raw array frames carry {run.n_units}")
     rate = float(doc["rate_hz"]) / int(doc["raw_decimation"])
     period_ms = 1000.0 / rate
-    gaps, ok = find_gaps(run, period_ms)
+    gaps, present = find_gaps(run, period_ms)
     t0 = run.t_ms[0] / 1000.0
     for r in runs:
         if r is not run:
             gaps.append(Gap("restart", None, r.t_ms[0] / 1000.0, r.t_ms[-1] / 1000.0, r.frames))
+    n_gaps = sum(g.kind != "unit" for g in gaps)  # a unit's missing samples are marked, no gap
     if (out / "meta.json").exists():
         raise ExportError(f"{out} already holds a recording (meta.json); choose another --out")
     try:
         out.mkdir(parents=True, exist_ok=True)
-        t = np.frombuffer(run.t_ms, dtype=np.int64)[ok] / 1000.0
+        t = np.frombuffer(run.t_ms, dtype=np.int64) / 1000.0
         gyro, accel = samples(run, units)
         for k in range(run.n_units):
             _write_csv(out / f"unit{k + 1}.csv", UNIT_HEADER,
-                       np.column_stack((t, gyro[k][ok], accel[k][ok])))
+                       np.column_stack((t, gyro[k], accel[k])), present[k])
         odo = bool(doc["odometer"].get("in_raw_frames"))
         if odo:
-            dist = np.frombuffer(run.odometer, dtype=np.int64)[ok] * float(
+            dist = np.frombuffer(run.odometer, dtype=np.int64) * float(
                 doc["odometer"]["m_per_count"])
             _write_csv(out / "odometer.csv", ODOMETER_HEADER, np.column_stack((t, dist)))
+        if run.exclusions:
+            with (out / "exclusions.csv").open("w", newline="") as fh:
+                fh.write(EXCLUSIONS_HEADER + "\n")
+                for t_ms, unit, what in run.exclusions:
+                    fh.write(f"{t_ms / 1000.0!r},{unit + 1},{what}\n")
         meta = meta_json(doc, rate, run, session_dir, odo)
-        meta["gaps"] = len(gaps)
+        meta["gaps"] = n_gaps
         tmp = out / ".meta.json.tmp"
         tmp.write_text(json.dumps(meta, indent=1) + "\n")
         with (out / "gaps.csv").open("w", newline="") as fh:
@@ -296,8 +320,9 @@ def export(session_dir: Path, out: Path, run_number: int = 1,
         say(_describe(g))
     if len(gaps) > 20:
         say(f"… and {len(gaps) - 20} more gaps: {out / 'gaps.csv'} lists them all")
-    return {"run": run.number, "runs": len(runs), "rows": int(ok.sum()), "frames": run.frames,
-            "gaps": len(gaps), "rate_hz": rate, "t_start_s": t0, "odometer": odo}
+    return {"run": run.number, "runs": len(runs), "rows": run.frames, "frames": run.frames,
+            "missing": int((~present).sum()), "exclusions": len(run.exclusions),
+            "gaps": n_gaps, "rate_hz": rate, "t_start_s": t0, "odometer": odo}
 
 
 def _describe(g: Gap) -> str:
@@ -308,7 +333,8 @@ def _describe(g: Gap) -> str:
         return (f"gap: the service read no sample for {g.frames} cycle(s) between t "
                 f"{g.t_start_s:.3f} s and {g.t_end_s:.3f} s (overrun)")
     if g.kind == "unit":
-        return (f"gap: unit {g.unit} had no sample in {g.frames} frame(s) from t "
-                f"{g.t_start_s:.3f} s (those rows are not written)")
+        return (f"unit {g.unit} had no sample in {g.frames} frame(s) from t "
+                f"{g.t_start_s:.3f} s (marked missing in unit{g.unit}.csv; the service fused "
+                "the others)")
     return (f"restart: another service run from t {g.t_start_s:.3f} s to {g.t_end_s:.3f} s "
             f"({g.frames} frames) is not in this export (--run selects it)")

@@ -524,8 +524,10 @@ def export(args: argparse.Namespace) -> int:
         r = export(args.session, args.out, args.run, say=_say)
     except ExportUsageError as exc:
         raise UsageError(str(exc)) from None
-    _say(f"run {r['run']} of {r['runs']}: {r['rows']} rows of {r['frames']} raw array frames at "
-         f"{r['rate_hz']:g} Hz, {r['gaps']} gaps → {args.out}")
+    marked = (f" ({r['missing']} unit samples marked missing)" if r["missing"] else "")
+    excl = (f", {r['exclusions']} exclusion events" if r["exclusions"] else "")
+    _say(f"run {r['run']} of {r['runs']}: {r['rows']} rows{marked} of {r['frames']} raw array "
+         f"frames at {r['rate_hz']:g} Hz{excl}, {r['gaps']} gaps → {args.out}")
     return EXIT_OK
 
 

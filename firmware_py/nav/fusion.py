@@ -429,6 +429,17 @@ class UnitResiduals:
     with every unit in.
     """
 
+    # The service's figures: a stand shorter than MIN_STAND_S (cycles with every unit in)
+    # changes nothing; the held estimate weighs at most MEMORY_S of stand time.
+    MIN_STAND_S = 1.0
+    MEMORY_S = 60.0
+
+    @classmethod
+    def at_rate(cls, fusion: Fusion, rate_hz: float) -> UnitResiduals:
+        """With the service's stand figures at ``rate_hz`` (the service and ``navigate``)."""
+        return cls(fusion, min_samples=max(1, round(cls.MIN_STAND_S * rate_hz)),
+                   memory=max(1, round(cls.MEMORY_S * rate_hz)))
+
     def __init__(self, fusion: Fusion, *, min_samples: int, memory: int) -> None:
         if min_samples < 1 or memory < 1:
             raise FusionError(f"UnitResiduals: min_samples ({min_samples}) and memory "
@@ -492,6 +503,19 @@ class UnitResiduals:
         self.weight = w + n
         self.updates += 1
         return True
+
+    def fuse(self, gyro: Sequence[Vec3 | None], accel: Sequence[Vec3 | None], *,
+             stand: bool) -> tuple[Vec3, Vec3]:
+        """One cycle of the array as the service fuses it (and ``navigate`` after it): the
+        samples (unit axes, None = not used) into the current interval when ``stand``, each
+        unit's held residual removed, the common mode held while any unit is out, then
+        ``Fusion.fuse``. Raises FusionError when no unit is given."""
+        if stand:
+            self.add(gyro, accel)
+        g, a = self.remove(gyro, accel)
+        fusion = self._fusion
+        fusion.hold = None in g
+        return fusion.fuse(g, a)
 
     def remove(self, gyro: Sequence[Vec3 | None], accel: Sequence[Vec3 | None]
                ) -> tuple[list[Vec3 | None], list[Vec3 | None]]:

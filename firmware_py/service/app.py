@@ -75,10 +75,6 @@ Vec3 = tuple[float, float, float]
 # With every unit lost the solution cannot be propagated; after this long the service gives up
 # (exit 1) so systemd restarts it and re-probes the bus.
 ALL_LOST_GRACE_S = 2.0
-# The per-unit residuals (nav.fusion.UnitResiduals): a stand shorter than this (cycles with
-# every unit in) changes nothing; the held estimate weighs at most this much stand time.
-RESIDUAL_MIN_STAND_S = 1.0
-RESIDUAL_MEMORY_S = 60.0
 
 
 class Writer(Protocol):
@@ -188,6 +184,7 @@ class Service:
         self._bias_g: Vec3 = (0.0, 0.0, 0.0)  # the filter's biases for the steps in between
         self._bias_a: Vec3 = (0.0, 0.0, 0.0)
         self._sigma: Any = None  # the filter's 1σ (19,), as of the last interval end
+        self._estimates: dict[str, Any] = {}  # status frame's filter fields, as of then too
         self._acted = 0  # ACT_* bits of the interval whose filter work ended in this cycle
         self._epoch = False  # whether one did
         self.rate_hz = config.loop.rate_hz
@@ -282,15 +279,21 @@ class Service:
         )
 
     def _filter_status(self) -> dict[str, Any]:
-        """The status frame's filter fields (none without the filter). The biases are those
+        """The status frame's filter fields (none without the filter), as of the last
+        completed filter interval (``_interval_done``)."""
+        return self._estimates
+
+    def _interval_done(self) -> None:
+        """The filter's 1σ and the status frame's estimates as the interval just completed
+        left them: the pose and status frames of the cycles while the next interval's stages
+        run carry these, never a set that the stages have half updated. The biases are those
         of the fused samples: the start-up's removed in ``_fuse`` plus the filter's own."""
         nav = self.navigator
-        if nav is None:
-            return {}
+        self._sigma = nav.sigma()[0]
         g, a = self.gyro_bias_b, self.accel_bias_b
         bg = nav.bg[0] + nav.mg[0]
         gated = nav.counts.gated
-        return {
+        self._estimates = {
             "gyro_bias_rps": tuple(float(g[j] + bg[j]) for j in range(3)),
             "accel_bias_mps2": tuple(float(a[j] + nav.ba[0][j]) for j in range(3)),
             "odometer_scale": float(nav.scale[0]),
@@ -362,6 +365,7 @@ class Service:
         if failed:
             log.warning("starting degraded: %d of %d units", n_ok, len(cfg.units))
         self.fusion = Fusion(self.array.rotations, self.array.lever_arms_m, rate_hz=self.rate_hz)
+        self.residuals = UnitResiduals.at_rate(self.fusion, self.rate_hz)
         if self.monitor is None:
             self.monitor = make_monitor(cfg, self.array.rotations, self.array.lever_arms_m,
                                         self.rate_hz)
@@ -492,12 +496,8 @@ class Service:
         return True
 
     def _start_residuals(self) -> None:
-        """The per-unit residuals (``nav.fusion.UnitResiduals``), fed by ``_fuse`` from now on:
+        """The per-unit residuals (``nav.fusion.UnitResiduals``) fed by ``_fuse`` from now on:
         the alignment is the first stand."""
-        assert self.fusion is not None
-        self.residuals = UnitResiduals(
-            self.fusion, min_samples=max(1, round(RESIDUAL_MIN_STAND_S * self.rate_hz)),
-            memory=max(1, round(RESIDUAL_MEMORY_S * self.rate_hz)))
         self._stand_samples = True
 
     def _end_alignment_stand(self) -> None:
@@ -514,7 +514,7 @@ class Service:
         if not res.end_stand():
             log.warning("alignment: fewer than %g s with every unit usable; per-unit residuals "
                         "not estimated (a unit dropping out shifts the fused solution by its "
-                        "share)", RESIDUAL_MIN_STAND_S)
+                        "share)", UnitResiduals.MIN_STAND_S)
         self._stand_samples = self.aiding is not None and self.odometer is not None
 
     def _residuals_text(self) -> str:
@@ -574,7 +574,7 @@ class Service:
         self._buf_n = 0
         self._hist = [nav.states[0]]
         self._filter_biases()
-        self._sigma = nav.sigma()[0]
+        self._interval_done()
 
     # -- the stages of a cycle -----------------------------------------------------------------
     def _read(self) -> list[ImuSample | None]:
@@ -610,15 +610,9 @@ class Service:
         if not mask:
             return None
         res = self.residuals
-        if res is not None:
-            if self._stand_samples:
-                res.add(gyro, accel)
-            gyro, accel = res.remove(gyro, accel)
-        fusion = self.fusion
-        assert fusion is not None
-        fusion.hold = mask != (1 << len(samples)) - 1
+        assert res is not None
         try:
-            g_b, a_b = fusion.fuse(gyro, accel)
+            g_b, a_b = res.fuse(gyro, accel, stand=self._stand_samples)
         except NavError as exc:
             raise LoopError(f"fusion failed: {exc}") from exc
         bx, by, bz = self.gyro_bias_b
@@ -729,7 +723,7 @@ class Service:
         self._filter_biases()
         for k in range(self._buf_n):
             self._step(tuple(self._buf_g[0, k].tolist()), tuple(self._buf_a[0, k].tolist()))
-        self._sigma = nav.sigma()[0]
+        self._interval_done()
         acted = int(res.acted[0])
         self._acted |= acted
         self._epoch = True
