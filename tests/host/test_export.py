@@ -131,15 +131,25 @@ def test_gaps_are_reported_and_navigate_refuses_them_naming_the_time(tmp_path, c
     assert rc == 0, err
     lines = err.strip().splitlines()
     assert any("3 raw frame(s) lost on the link between t" in ln for ln in lines)
-    assert any("unit 3 had no sample in 1 frame(s)" in ln for ln in lines)
+    assert any("unit 3 had no sample in 1 frame(s)" in ln and "marked missing" in ln
+               for ln in lines)
+    assert any(ln.endswith(", 1 gaps → " + str(tmp_path / "D")) for ln in lines), lines
     rows = list(csv.DictReader((tmp_path / "D" / "gaps.csv").open()))
     assert [(r["kind"], r["unit"], r["frames"]) for r in rows] == [("lost", "", "3"),
                                                                    ("unit", "3", "1")]
+    # The lost frames are a gap, refused; unit 3's missing sample is a row of its own, marked
+    # with its time, the other units' samples there kept.
     with pytest.raises(recording.RecordingError) as info:
         recording.read(tmp_path / "D")
     msg = str(info.value)
     assert msg.startswith("unit1.csv line 52: t_s 0.71 follows 0.67: a gap of 0.04 s")
-    assert "about 3 samples missing; 1 more gap(s) after it" in msg and "\n" not in msg
+    assert "about 3 samples missing)" in msg and "\n" not in msg
+    lines3 = (tmp_path / "D" / "unit3.csv").read_text().splitlines()
+    lines1 = (tmp_path / "D" / "unit1.csv").read_text().splitlines()
+    assert len(lines3) == len(lines1) == 1 + 120 - 3
+    (i,) = [i for i, ln in enumerate(lines3) if ln.endswith(",,,,,,")]
+    t = lines3[i].split(",")[0]
+    assert lines1[i].startswith(t + ",") and ",," not in lines1[i] and len(t) > 2
 
 
 def test_a_restart_is_a_second_run_reported_and_exported_on_request(tmp_path, capsys):
