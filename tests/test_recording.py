@@ -1,5 +1,6 @@
 """The recording format: write → read round trip, and every kind of bad input named."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -197,3 +198,88 @@ def test_bad_json_and_no_directory(good, tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(RecordingError, match="no meta.json"):
         recording.read(tmp_path / "empty")
+
+
+# --- missing samples and exclusions ------------------------------------------------------------
+
+
+def make_dropout(n=500):
+    """Unit 3 missing for rows 100..149 (a dead unit), then present but excluded by the
+    service's monitor up to row 300; unit 1 missing in one row."""
+    rec = make(n)
+    present = np.ones((4, n), dtype=bool)
+    present[2, 100:150] = False
+    present[0, 400] = False
+    g, a = rec.gyro_rps.copy(), rec.accel_mps2.copy()
+    g[~present] = np.nan
+    a[~present] = np.nan
+    ex = (recording.Exclusion(float(rec.t_s[104]), 2, True),
+          recording.Exclusion(float(rec.t_s[300]), 2, False))
+    return dataclasses.replace(rec, gyro_rps=g, accel_mps2=a, present=present, exclusions=ex)
+
+
+def test_missing_samples_and_exclusions_round_trip(tmp_path):
+    rec = make_dropout()
+    d = recording.write(rec, tmp_path / "r")
+    lines = (d / "unit3.csv").read_text().splitlines()
+    # The row stays, with its time: the format's marker is the time and six empty fields.
+    assert lines[1 + 100] == "1,,,,,," and lines[1 + 150].startswith("1.5,")
+    assert (d / "unit1.csv").read_text().splitlines()[1 + 400] == "4,,,,,,"
+    assert (d / "exclusions.csv").read_text() == (
+        "t_s,unit,event\n1.04,3,excluded\n3.0,3,readmitted\n")
+    back = recording.read(d)
+    assert_same(rec, back)  # NaN where missing, on both sides
+    np.testing.assert_array_equal(back.present, rec.present)
+    assert back.exclusions == rec.exclusions
+    fused = back.fused_mask()
+    want = rec.present.copy()
+    want[2, 104:300] = False  # excluded from its time up to the readmission's sample
+    np.testing.assert_array_equal(fused, want)
+    # Rewritten, byte for byte the same files.
+    d2 = recording.write(back, tmp_path / "r2")
+    for name in ("unit1.csv", "unit3.csv", "exclusions.csv"):
+        assert (d / name).read_bytes() == (d2 / name).read_bytes(), name
+
+
+def test_an_old_recording_has_every_sample_and_no_exclusions(good):
+    back = recording.read(good)
+    assert back.present is None and back.exclusions == ()
+    assert back.fused_mask().all() and back.fused_mask().shape == (4, 500)
+
+
+def test_an_exclusion_without_readmission_lasts_to_the_end(tmp_path):
+    rec = make_dropout()
+    rec = dataclasses.replace(rec, exclusions=rec.exclusions[:1])
+    m = recording.read(recording.write(rec, tmp_path / "r")).fused_mask()
+    assert not m[2, 104:].any() and m[2, :100].all()
+
+
+@pytest.mark.parametrize(
+    "line, match",
+    [
+        ("0.5,,,3,,,", "unit2.csv line 52: gx '' is not a number"),
+        (",,,,,,", "unit2.csv line 52: t_s '' is not a number"),
+        ("0.5,,,,,", "unit2.csv line 52: 6 columns, expected 7"),
+    ],
+)
+def test_a_partly_empty_row_is_an_error(good, line, match):
+    edit_line(good / "unit2.csv", 52, line)
+    raises(good, match)
+
+
+@pytest.mark.parametrize(
+    "text, match",
+    [
+        ("t_s,unit\n", "exclusions.csv line 1: header 't_s,unit'"),
+        ("t_s,unit,event\n1.0,5,excluded\n", "exclusions.csv line 2: unit '5' is not one of 1..4"),
+        ("t_s,unit,event\n1.0,2,gone\n", "exclusions.csv line 2: event 'gone', expected one of"),
+        ("t_s,unit,event\n1.0,2,excluded\nx,2,readmitted\n",
+         "exclusions.csv line 3: t_s 'x' is not a number"),
+        ("t_s,unit,event\n2.0,2,excluded\n1.0,2,readmitted\n",
+         "exclusions.csv line 3: t_s 1.0 before the previous row's 2.0"),
+        ("t_s,unit,event\n1.0,2\n", "exclusions.csv line 2: 2 columns, expected 3"),
+    ],
+)
+def test_bad_exclusions(good, text, match):
+    (good / "exclusions.csv").write_text(text)
+    raises(good, match)
