@@ -37,6 +37,27 @@ class RecordingService(Service):
         self.fused_align: list = []
         self.fused_loop: list = []
         self.odo_loop: list = []
+        self.completed: list = []  # the filter's estimates as each interval's stages ended
+        self.statuses: list = []  # (stages pending, the frame's, the filter's live ones)
+
+    def _estimates_now(self) -> tuple:
+        nav = self.navigator
+        g = tuple(float(self.gyro_bias_b[j] + (nav.bg[0] + nav.mg[0])[j]) for j in range(3))
+        a = tuple(float(self.accel_bias_b[j] + nav.ba[0][j]) for j in range(3))
+        return g, a, float(nav.scale[0])
+
+    def _filter_stage(self, now_ns):
+        super()._filter_stage(now_ns)
+        if self._stages is None:
+            self.completed.append(self._estimates_now())
+
+    def _status_msg(self, now_ns):
+        msg = super()._status_msg(now_ns)
+        if self.navigator is not None and self.completed:
+            self.statuses.append((self._stages is not None, (msg.gyro_bias_rps,
+                                  msg.accel_bias_mps2, msg.odometer_scale),
+                                  self._estimates_now(), self.completed[-1]))
+        return msg
 
     def _fuse(self, samples, usable):
         out = super()._fuse(samples, usable)
@@ -267,3 +288,17 @@ def test_the_stand_before_driving_off_re_estimates_the_unit_residuals(aided_run)
     for e in (np.array(res.gyro), np.array(res.accel)):
         assert np.abs(e.sum(axis=0)).max() < 1e-12
         assert np.abs(np.einsum("nji,nj->i", rot, e)).max() < 1e-12
+
+
+def test_status_frames_carry_the_last_completed_interval_estimates(aided_run):
+    # The filter's work is spread over cycles (Navigator.epoch_stages): a status frame built
+    # while an interval's stages run carries the estimates as the previous interval left
+    # them, never a half-updated set.
+    _, svc, _, _, _ = aided_run
+    mid = [x for x in svc.statuses if x[0]]
+    assert len(mid) > 5  # status frames do fall between stages
+    for _, frame, _, done in svc.statuses:
+        assert frame == done
+    # and there the filter's own values were half-updated (the in-run bias already decayed,
+    # some measurements applied): what the frame would have carried, read live.
+    assert any(live != done for _, _, live, done in mid)
