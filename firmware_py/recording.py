@@ -16,8 +16,8 @@ feed their own data in it. A recording is a directory:
 * ``odometer.csv`` (optional): header ``t_s,distance_m``; the cumulative signed distance, m.
 * ``exclusions.csv`` (optional): header ``t_s,unit,event``; ``event`` ``excluded`` or
   ``readmitted``: unit (1-based) not fused from the sample at ``t_s`` on, or fused again (the
-  service's monitor's ``unit-fault`` / ``unit-recovered`` events, written by
-  ``telemetry-log export``).
+  service's monitor's ``unit-fault`` / ``unit-recovered`` events), or ``rejected``: its sample
+  at exactly ``t_s`` not fused (written by ``telemetry-log export``).
 
 ``read`` refuses anything else with a ``RecordingError`` naming the file, the line and the
 column or key.
@@ -37,7 +37,7 @@ import numpy as np
 UNIT_COLUMNS = ("t_s", "gx", "gy", "gz", "ax", "ay", "az")
 ODOMETER_COLUMNS = ("t_s", "distance_m")
 EXCLUSION_COLUMNS = ("t_s", "unit", "event")
-EXCLUSION_EVENTS = ("excluded", "readmitted")
+EXCLUSION_EVENTS = ("excluded", "readmitted", "rejected")
 FORMAT = "shearer-ins recording 1"
 # A step between samples longer than this many intervals at rate_hz is a gap (samples missing).
 GAP_INTERVALS = 1.5
@@ -73,12 +73,13 @@ class FaceEnd:
 
 @dataclass(frozen=True)
 class Exclusion:
-    """From the sample at ``t_s`` on, unit ``unit`` (0-based) is not fused (``excluded``) or is
-    fused again when present (not ``excluded``)."""
+    """Unit ``unit`` (0-based) not fused from the sample at ``t_s`` on (``event`` "excluded"),
+    fused again when present from there on ("readmitted"), or its sample at exactly ``t_s`` not
+    fused ("rejected")."""
 
     t_s: float
     unit: int
-    excluded: bool
+    event: str
 
 
 @dataclass(frozen=True)
@@ -123,9 +124,12 @@ class Recording:
         since = np.zeros(self.n_units, dtype=int)
         for e in self.exclusions:
             i = int(np.searchsorted(self.t_s, e.t_s, side="left"))
+            if e.event == "rejected":
+                mask[e.unit, i] = False  # read() checked that it is a sample's time
+                continue
             if out[e.unit]:
                 mask[e.unit, since[e.unit]:i] = False
-            out[e.unit], since[e.unit] = e.excluded, i
+            out[e.unit], since[e.unit] = e.event == "excluded", i
         for k in np.flatnonzero(out):
             mask[k, since[k]:] = False
         return mask
@@ -210,7 +214,7 @@ def write(rec: Recording, directory: str | Path) -> Path:
         with (out / "exclusions.csv").open("w", newline="") as fh:
             fh.write(",".join(EXCLUSION_COLUMNS) + "\n")
             for e in rec.exclusions:
-                fh.write(f"{e.t_s!r},{e.unit + 1},{EXCLUSION_EVENTS[0 if e.excluded else 1]}\n")
+                fh.write(f"{e.t_s!r},{e.unit + 1},{e.event}\n")
     if rec.odometer_m is not None:
         assert rec.odometer_t_s is not None
         data = np.column_stack((rec.odometer_t_s, rec.odometer_m))
@@ -490,7 +494,7 @@ def read(directory: str | Path) -> Recording:
     elif "odometer_lever_arm_m" in meta:
         odo_arm = _array(meta["odometer_lever_arm_m"], (3,), "odometer_lever_arm_m")
 
-    exclusions = _read_exclusions(d / "exclusions.csv", len(units))
+    exclusions = _read_exclusions(d / "exclusions.csv", len(units), t_s)
     if any(p is not None for p in present):
         mask = np.stack([np.ones(len(t_s), dtype=bool) if p is None else p for p in present])
     else:
@@ -519,8 +523,9 @@ def read(directory: str | Path) -> Recording:
     )
 
 
-def _read_exclusions(path: Path, n_units: int) -> tuple[Exclusion, ...]:
-    """exclusions.csv (optional): ``t_s,unit,event`` rows in time order."""
+def _read_exclusions(path: Path, n_units: int, t_s: np.ndarray) -> tuple[Exclusion, ...]:
+    """exclusions.csv (optional): ``t_s,unit,event`` rows in time order; a ``rejected`` one at
+    a sample's time."""
     if not path.exists():
         return ()
     name = path.name
@@ -556,5 +561,10 @@ def _read_exclusions(path: Path, n_units: int) -> tuple[Exclusion, ...]:
         if tok_e not in EXCLUSION_EVENTS:
             raise _bad_line(name, i, f"event {tok_e!r}, expected one of "
                             f"{', '.join(EXCLUSION_EVENTS)}")
-        out.append(Exclusion(t, int(tok_u) - 1, tok_e == EXCLUSION_EVENTS[0]))
+        if tok_e == "rejected":
+            j = int(np.searchsorted(t_s, t))
+            if j >= len(t_s) or t_s[j] != t:
+                raise _bad_line(name, i, f"t_s {t!r} of a rejected sample is not a time of "
+                                "unit1.csv")
+        out.append(Exclusion(t, int(tok_u) - 1, tok_e))
     return tuple(out)

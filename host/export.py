@@ -41,10 +41,12 @@ from host.session import SessionError, list_parts
 from protocol import (
     Decoder,
     Event,
+    Pose,
     RawArray,
     SessionConfigError,
     join_session_config,
     session_chunk_index,
+    units_healthy,
 )
 
 FORMAT = "shearer-ins recording 1"  # docs/SIMULATION.md §5
@@ -82,6 +84,9 @@ class Run:
     n_units: int = 0
     # (t_ms, unit 0-based, "excluded" | "readmitted"), in the order received
     exclusions: list[tuple[int, int, str]] = field(default_factory=list)
+    # The loop's pose frames: their time and the units they were fused from (flags)
+    pose_t_ms: array = field(default_factory=lambda: array("q"))
+    pose_units: array = field(default_factory=lambda: array("q"))
 
     @property
     def frames(self) -> int:
@@ -127,6 +132,10 @@ def read_runs(session_dir: Path) -> list[Run]:
                             elif (m.kind in EXCLUSION_KINDS and m.unit is not None
                                   and cur is not None):
                                 cur.exclusions.append((m.t_ms, m.unit, EXCLUSION_KINDS[m.kind]))
+                        elif isinstance(m, Pose):
+                            if cur is not None:
+                                cur.pose_t_ms.append(m.t_ms)
+                                cur.pose_units.append(units_healthy(m.flags))
                         elif isinstance(m, RawArray):
                             if cur is None or (cur.frames and (m.seq - cur.seq[-1]) % _SEQ_MOD
                                                >= _SEQ_MOD // 2):
@@ -174,6 +183,45 @@ def find_gaps(run: Run, period_ms: float) -> tuple[list[Gap], np.ndarray]:
                             float(t[b]) if b < len(t) else math.nan, int(b - a)))
     gaps.sort(key=lambda g: (g.t_start_s if math.isfinite(g.t_start_s) else -math.inf, g.kind))
     return gaps, np.stack([(present >> k & 1) != 0 for k in range(run.n_units)])
+
+
+def exclusion_rows(run: Run, present: np.ndarray) -> list[tuple[int, int, str]]:
+    """exclusions.csv's rows, (t_ms, unit 0-based, event), in time order: the monitor's
+    exclusions and readmissions, and each sample the service did not fuse though present and
+    its unit admitted (``rejected``: it failed the monitor's own checks before the exclusion,
+    or the monitor excluded it for that cycle alone). Those come from the loop's pose frames,
+    whose flags name the units fused in the cycle (four at most); a frame without its pose frame
+    (the alignment's, or one lost on the link) is taken as the events say."""
+    rows = sorted(run.exclusions, key=lambda r: r[0])
+    n_units = run.n_units
+    if n_units > 4 or not run.pose_t_ms:
+        return rows
+    t = np.frombuffer(run.t_ms, dtype=np.int64)
+    admitted = np.ones_like(present)
+    out = [False] * n_units
+    since = [0] * n_units
+    for t_ms, k, what in rows:
+        if not 0 <= k < n_units:
+            continue
+        i = int(np.searchsorted(t, t_ms, side="left"))
+        if out[k]:
+            admitted[k, since[k]:i] = False
+        out[k], since[k] = what == "excluded", i
+    for k in range(n_units):
+        if out[k]:
+            admitted[k, since[k]:] = False
+    pt = np.frombuffer(run.pose_t_ms, dtype=np.int64)
+    pu = np.frombuffer(run.pose_units, dtype=np.int64)
+    order = np.argsort(pt, kind="stable")
+    pt, pu = pt[order], pu[order]
+    j = np.clip(np.searchsorted(pt, t), 0, len(pt) - 1)
+    has_pose = pt[j] == t
+    fused = np.stack([(pu[j] >> k & 1) != 0 for k in range(n_units)])
+    rejected = present & admitted & ~fused & has_pose
+    for k, i in zip(*np.nonzero(rejected), strict=True):
+        rows.append((int(t[i]), int(k), "rejected"))
+    rows.sort(key=lambda r: r[0])
+    return rows
 
 
 def _rows(data: np.ndarray, present: np.ndarray | None) -> str:
@@ -299,10 +347,11 @@ def export(session_dir: Path, out: Path, run_number: int = 1,
             dist = np.frombuffer(run.odometer, dtype=np.int64) * float(
                 doc["odometer"]["m_per_count"])
             _write_csv(out / "odometer.csv", ODOMETER_HEADER, np.column_stack((t, dist)))
-        if run.exclusions:
+        excl = exclusion_rows(run, present)
+        if excl:
             with (out / "exclusions.csv").open("w", newline="") as fh:
                 fh.write(EXCLUSIONS_HEADER + "\n")
-                for t_ms, unit, what in run.exclusions:
+                for t_ms, unit, what in excl:
                     fh.write(f"{t_ms / 1000.0!r},{unit + 1},{what}\n")
         meta = meta_json(doc, rate, run, session_dir, odo)
         meta["gaps"] = n_gaps
@@ -316,12 +365,17 @@ def export(session_dir: Path, out: Path, run_number: int = 1,
         os.replace(tmp, out / "meta.json")  # last: a recording with meta.json is complete
     except OSError as exc:
         raise ExportError(f"writing {out}: {exc.strerror or exc}") from None
+    rejected = sum(r[2] == "rejected" for r in excl)
+    if rejected:
+        say(f"{rejected} unit sample(s) present but not fused by the service (they failed the "
+            "monitor's checks): rejected in exclusions.csv")
     for g in gaps[:20]:
         say(_describe(g))
     if len(gaps) > 20:
         say(f"… and {len(gaps) - 20} more gaps: {out / 'gaps.csv'} lists them all")
     return {"run": run.number, "runs": len(runs), "rows": run.frames, "frames": run.frames,
             "missing": int((~present).sum()), "exclusions": len(run.exclusions),
+            "rejected": rejected,
             "gaps": n_gaps, "rate_hz": rate, "t_start_s": t0, "odometer": odo}
 
 

@@ -205,7 +205,8 @@ def test_bad_json_and_no_directory(good, tmp_path):
 
 def make_dropout(n=500):
     """Unit 3 missing for rows 100..149 (a dead unit), then present but excluded by the
-    service's monitor up to row 300; unit 1 missing in one row."""
+    service's monitor up to row 300; unit 1 missing in one row; units 2 and 4 rejected in one
+    row each."""
     rec = make(n)
     present = np.ones((4, n), dtype=bool)
     present[2, 100:150] = False
@@ -213,8 +214,10 @@ def make_dropout(n=500):
     g, a = rec.gyro_rps.copy(), rec.accel_mps2.copy()
     g[~present] = np.nan
     a[~present] = np.nan
-    ex = (recording.Exclusion(float(rec.t_s[104]), 2, True),
-          recording.Exclusion(float(rec.t_s[300]), 2, False))
+    ex = (recording.Exclusion(float(rec.t_s[30]), 1, "rejected"),
+          recording.Exclusion(float(rec.t_s[104]), 2, "excluded"),
+          recording.Exclusion(float(rec.t_s[300]), 2, "readmitted"),
+          recording.Exclusion(float(rec.t_s[300]), 3, "rejected"))
     return dataclasses.replace(rec, gyro_rps=g, accel_mps2=a, present=present, exclusions=ex)
 
 
@@ -226,7 +229,7 @@ def test_missing_samples_and_exclusions_round_trip(tmp_path):
     assert lines[1 + 100] == "1,,,,,," and lines[1 + 150].startswith("1.5,")
     assert (d / "unit1.csv").read_text().splitlines()[1 + 400] == "4,,,,,,"
     assert (d / "exclusions.csv").read_text() == (
-        "t_s,unit,event\n1.04,3,excluded\n3.0,3,readmitted\n")
+        "t_s,unit,event\n0.3,2,rejected\n1.04,3,excluded\n3.0,3,readmitted\n3.0,4,rejected\n")
     back = recording.read(d)
     assert_same(rec, back)  # NaN where missing, on both sides
     np.testing.assert_array_equal(back.present, rec.present)
@@ -234,6 +237,7 @@ def test_missing_samples_and_exclusions_round_trip(tmp_path):
     fused = back.fused_mask()
     want = rec.present.copy()
     want[2, 104:300] = False  # excluded from its time up to the readmission's sample
+    want[1, 30] = want[3, 300] = False  # one sample each
     np.testing.assert_array_equal(fused, want)
     # Rewritten, byte for byte the same files.
     d2 = recording.write(back, tmp_path / "r2")
@@ -249,7 +253,7 @@ def test_an_old_recording_has_every_sample_and_no_exclusions(good):
 
 def test_an_exclusion_without_readmission_lasts_to_the_end(tmp_path):
     rec = make_dropout()
-    rec = dataclasses.replace(rec, exclusions=rec.exclusions[:1])
+    rec = dataclasses.replace(rec, exclusions=rec.exclusions[1:2])
     m = recording.read(recording.write(rec, tmp_path / "r")).fused_mask()
     assert not m[2, 104:].any() and m[2, :100].all()
 
@@ -278,6 +282,8 @@ def test_a_partly_empty_row_is_an_error(good, line, match):
         ("t_s,unit,event\n2.0,2,excluded\n1.0,2,readmitted\n",
          "exclusions.csv line 3: t_s 1.0 before the previous row's 2.0"),
         ("t_s,unit,event\n1.0,2\n", "exclusions.csv line 2: 2 columns, expected 3"),
+        ("t_s,unit,event\n1.005,2,rejected\n",
+         "exclusions.csv line 2: t_s 1.005 of a rejected sample is not a time of unit1.csv"),
     ],
 )
 def test_bad_exclusions(good, text, match):

@@ -1,6 +1,6 @@
 """A session in which a unit drops out and the service's monitor excludes it, navigated offline:
 bench with raw array frames → telemetry-log export (the missing samples marked, the exclusions
-in exclusions.csv) → shearer-ins navigate --every-sample equals the solution telemetry-log
+and the samples the service rejected in exclusions.csv) → shearer-ins navigate --every-sample equals the solution telemetry-log
 recorded, within pose v2's quantisation (docs/BENCH.md)."""
 
 import csv
@@ -22,6 +22,12 @@ RUNS = {
     "straight": ["--scenario", "straight", "--chip", "mpu6050", "--errors", "mpu6050",
                  "--calibrate", "--align-s", "10", "--duration", "40", "--fault", "3:dead@20-24",
                  "--aiding", "zupt,nhc,odometer"],
+    # Unit 3 saturated: the monitor rejects its samples for a few cycles before it excludes
+    # the unit (no event for those: the pose frames' unit masks say it, exclusions.csv has
+    # them as "rejected"); fused offline they would cost hundreds of metres.
+    "rejected": ["--scenario", "straight", "--chip", "mpu6050", "--errors", "mpu6050",
+                 "--calibrate", "--align-s", "10", "--duration", "40", "--fault",
+                 "3:saturation@20-24", "--aiding", "zupt,nhc,odometer"],
     # Unit 3 out across the end of the maingate stand: the stand re-estimates the per-unit
     # residuals while the three others are fused (the service's UnitResiduals at its stages).
     "stand": ["--scenario", "longwall-pass", "--errors", "adis16448", "--duration", "75",
@@ -60,16 +66,21 @@ def test_a_dropout_session_navigates_offline_to_the_recorded_solution(tmp_path, 
     assert telemetry_log(["export", str(s / "session"), "--out", str(d)]) == 0
     err = capsys.readouterr().err
     assert "0 gaps" in err and "unit samples marked missing" in err, err
-    # Unit 3 missing for the fault, excluded and readmitted by the monitor.
-    ex = list(csv.DictReader((d / "exclusions.csv").open()))
+    # Unit 3 missing for the fault (or rejected), excluded and readmitted by the monitor.
+    rows = list(csv.DictReader((d / "exclusions.csv").open()))
+    ex = [r for r in rows if r["event"] != "rejected"]
+    rejected = [float(r["t_s"]) for r in rows if r["event"] == "rejected"]
     assert [(r["unit"], r["event"]) for r in ex] == [("3", "excluded"), ("3", "readmitted")]
+    assert bool(rejected) == (run == "rejected"), rows
+    assert all(r["unit"] == "3" for r in rows)
     rec = recording.read(d)
     assert rec.present is not None and not rec.present[2].all() and rec.present[[0, 1, 3]].all()
     fused = rec.fused_mask()
     t_out, t_in = float(ex[0]["t_s"]), float(ex[1]["t_s"])
     inside = (rec.t_s >= t_out) & (rec.t_s < t_in)
     assert not fused[2, inside].any() and (rec.present[2] & inside).any()  # present, excluded
-    assert np.array_equal(fused[2, ~inside], rec.present[2, ~inside])
+    want = rec.present[2] & ~np.isin(rec.t_s, rejected)
+    assert np.array_equal(fused[2, ~inside], want[~inside]) and fused[[0, 1, 3]].all()
 
     assert shearer_ins(["navigate", str(d), "--every-sample", "--quiet",
                         "--out", str(tmp_path / "N")]) == 0
