@@ -1,7 +1,10 @@
 """``shearer-ins navigate``: the aided solution of a recording, offline.
 
 Reads a recording in the export format (``firmware_py.recording``; docs/SIMULATION.md §5),
-fuses the units, aligns over the first ``--align-s`` seconds (the machine must stand), runs the
+fuses the units sample by sample as the service does (``nav.fusion.UnitResiduals.fuse``: the
+units the service fused, from the missing samples and ``exclusions.csv``; each unit's residual
+estimated over the alignment and re-estimated at every stand the filter decides, on the
+service's schedule of one filter stage per cycle), aligns over the first ``--align-s`` seconds (the machine must stand), runs the
 aided filter (``nav.aided``) and writes ``trajectory.csv``: ``t_s, heading_deg, pitch_deg,
 roll_deg, v_e, v_n, v_u, d_e, d_n, d_u`` then the filter's 1σ ``sd_d_e, sd_d_n, sd_d_u,
 sd_v_e, sd_v_n, sd_v_u, sd_heading_deg``, and ``chainage_m`` (the odometer's, scale-corrected),
