@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import shutil
 
 import numpy as np
 import pytest
@@ -162,3 +163,18 @@ def test_navigate_without_odometer_refuses_zupt(recording_dir, tmp_path, capsys)
                    "--quiet"])
     err = capsys.readouterr().err
     assert rc == 2 and "odometer" in err and len(err.strip().splitlines()) == 1
+
+
+def test_navigate_refuses_a_sample_with_no_unit_fused(recording_dir, tmp_path, capsys) -> None:
+    # The service holds its solution in a cycle with no unit usable: not reproduced offline,
+    # so navigate names the sample rather than bridging it.
+    d = tmp_path / "all-out"
+    shutil.copytree(recording_dir, d)
+    t = (d / "unit1.csv").read_text().split("\n", 1502)[1501].split(",")[0]
+    (d / "exclusions.csv").write_text("t_s,unit,event\n" + "".join(
+        f"{t},{k},rejected\n" for k in range(1, 5)))
+    rc = cli.main(["navigate", str(d), "--out", str(tmp_path / "o"), "--aiding", "nhc",
+                   "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and len(err.strip().splitlines()) == 1, err
+    assert f"unit1.csv line 1502: t_s {float(t)!r}: no unit present and admitted" in err
