@@ -4,8 +4,8 @@ Reads a recording in the export format (``firmware_py.recording``; docs/SIMULATI
 fuses the units sample by sample as the service does (``nav.fusion.UnitResiduals.fuse``: the
 units the service fused, from the missing samples and ``exclusions.csv``; each unit's residual
 estimated over the alignment and re-estimated at every stand the filter decides, on the
-service's schedule of one filter stage per cycle), aligns over the first ``--align-s`` seconds (the machine must stand), runs the
-aided filter (``nav.aided``) and writes ``trajectory.csv``: ``t_s, heading_deg, pitch_deg,
+service's schedule of one filter stage per cycle), aligns over the first ``--align-s`` seconds
+(the machine must stand), runs the aided filter (``nav.aided``) and writes ``trajectory.csv``: ``t_s, heading_deg, pitch_deg,
 roll_deg, v_e, v_n, v_u, d_e, d_n, d_u`` then the filter's 1σ ``sd_d_e, sd_d_n, sd_d_u,
 sd_v_e, sd_v_n, sd_v_u, sd_heading_deg``, and ``chainage_m`` (the odometer's, scale-corrected),
 one row per filter interval. It starts up as the service does (levelling over the first
@@ -216,19 +216,20 @@ def navigate(
     per = c if every_sample else 1  # rows per interval
     rows = np.empty((n_ep * per, len(TRAJECTORY_COLUMNS)))
     tenths = {max(1, round(n_ep * j / 10)): 10 * j for j in range(1, 11)}
-    prev = [nav.sigma()[0], nav.chainage_m[0]]  # the σ and chainage the samples carry
-    done = [0]  # intervals completed
+    sd_prev, chain_prev = nav.sigma()[0], nav.chainage_m[0]  # what an interval's samples carry
+    done = 0  # intervals completed
     # Stands only with the odometer's stand-still decision, as the service.
     stands = bool(kinds) and odo is not None
 
     def completed(res: aided.EpochResult) -> None:
         """An interval's filter work done: the residuals' interval closes (the service's
         ``_residuals_interval``), its rows are written."""
+        nonlocal sd_prev, chain_prev, done
         if stands:
             cycles.end_interval(bool(res.standing[0]))
-        e = done[0]
-        done[0] += 1
-        s, chain = prev
+        e = done
+        done += 1
+        s, chain = sd_prev, chain_prev
         if every_sample:
             h = nav.history
             ang = np.degrees(att.angles_from_quat_array(h.q[0, 1:c]))
@@ -240,7 +241,7 @@ def navigate(
             block[:, 10:17] = (*s[0:3], *s[3:6], math.degrees(s[8]))
             block[:, 17] = chain
         ang = np.degrees(att.angles_from_quat_array(nav.q))[0]
-        s, chain = prev[:] = nav.sigma()[0], nav.chainage_m[0]
+        s, chain = sd_prev, chain_prev = nav.sigma()[0], nav.chainage_m[0]
         rows[e * per + per - 1] = (nav.t_s, *ang, *nav.v[0], *nav.d[0], *s[0:3], *s[3:6],
                                    math.degrees(s[8]), chain)
         if e + 1 in tenths:
