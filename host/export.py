@@ -18,7 +18,8 @@ that exist are written with their true times, and ``navigate`` refuses a recordi
 naming its time. A unit missing from a cycle is no gap (the service fused the others): its
 row is written with the sample marked missing (the time and empty fields), and the monitor's
 exclusions and readmissions of units (``unit-fault`` / ``unit-recovered`` events) go to
-``exclusions.csv``, so that ``navigate`` fuses at each sample the units the service fused.
+``exclusions.csv`` with the samples the loop's pose frames say it left out though present
+(``rejected``), so that ``navigate`` fuses at each sample the units the service fused.
 
 Written with the standard library and numpy only: host imports protocol and nothing else of
 ours, so the few lines of CSV and JSON of the format are written here.
