@@ -214,21 +214,34 @@ def test_a_fault_after_the_end_of_the_run_is_a_usage_error(capsys, spec):
     assert repr(spec) in err[0] and "17 s" in err[0] and "end of the run" in err[0]
 
 
-def test_the_documented_fault_examples_fall_inside_the_default_run():
+def test_the_documented_fault_examples_fall_inside_their_run():
     import re
     from pathlib import Path
 
     from firmware_py.bench import DEFAULT_ERRORS, DEFAULT_SCENARIO, make_inputs
     from firmware_py.integrity.faults import GRAMMAR, parse_fault_spec
+    from firmware_py.sim import scenarios
 
     root = Path(__file__).resolve().parents[2]
-    end_s = make_inputs(DEFAULT_SCENARIO, DEFAULT_ERRORS, 0, align_s=2.0).end_s
+    end_s = {DEFAULT_SCENARIO: make_inputs(DEFAULT_SCENARIO, DEFAULT_ERRORS, 0,
+                                           align_s=2.0).end_s}
     texts = [(root / "README.md").read_text(), (root / "docs" / "BENCH.md").read_text(),
              GRAMMAR]
-    specs = {m for t in texts for m in re.findall(r"\b\d:[a-z-]+(?:=[\w.]+)?@[\d.]+(?:-[\d.]+)?", t)}
+    specs = set()
+    for t in texts:
+        for m in re.finditer(r"\b\d:[a-z-]+(?:=[\w.]+)?@[\d.]+(?:-[\d.]+)?", t):
+            # In a code block whose command names another scenario: inside that one's run.
+            scenario = DEFAULT_SCENARIO
+            if t.count("```", 0, m.start()) % 2:
+                named = re.findall(r"--scenario (\S+)", t[t.rfind("```", 0, m.start()):m.start()])
+                scenario = named[-1] if named else DEFAULT_SCENARIO
+            specs.add((m.group(), scenario))
     assert len(specs) >= 5, specs
-    for spec in specs:
-        assert parse_fault_spec(spec, n_units=4).start_s < end_s, spec
+    for spec, scenario in specs:
+        if scenario not in end_s:
+            end_s[scenario] = float(scenarios.build(scenario, rate_hz=100.0,
+                                                    static_lead_s=3.0).t_s[-1])
+        assert parse_fault_spec(spec, n_units=4).start_s < end_s[scenario], (spec, scenario)
 
 
 def test_a_dropped_unit_leaves_the_solution_within_2x_of_the_fault_free_run(capsys):
