@@ -152,9 +152,11 @@ def feed_back(nom: dict[str, np.ndarray], dx: np.ndarray) -> dict[str, np.ndarra
     out["lat"] = nom["lat"] - dx[..., 1] / (rm + nom["h"])
     out["lon"] = nom["lon"] - dx[..., 0] / ((rn + nom["h"]) * np.cos(out["lat"]))
     out["h"] = nom["h"] - dx[..., 2]
-    out["v"] = nom["v"] - dx[..., eskf.VEL]
-    # Ĉ = (I + [ε×]) C  →  C = (I − [ε×]) Ĉ: rotate the estimate by −ε in nav axes.
+    # Ĉ = ΔC C, ΔC = exp([ε×])  →  C = exp(−[ε×]) Ĉ: rotate the estimate by −ε in nav axes;
+    # ξ_v = v̂ − ΔC v  →  v = exp(−[ε×]) (v̂ − ξ_v), the exact inverse of the definition.
     rot = att.quat_from_rotvec_array(-dx[..., eskf.ATT].reshape(-1, 3))
+    out["v"] = att.rotate_array(rot, (nom["v"] - dx[..., eskf.VEL]).reshape(-1, 3)).reshape(
+        lead + (3,))
     out["q"] = att.quat_normalize_array(
         att.quat_mul_array(rot, nom["q"].reshape(-1, 4))).reshape(lead + (4,))
     out["bg"] = nom["bg"] - dx[..., eskf.BG]
@@ -266,8 +268,9 @@ class Navigator:
         return list(self._states)
 
     def sigma(self) -> np.ndarray:
-        """1σ of every error state, (R, 19)."""
-        return eskf.sigma(self.cov)
+        """1σ of every error state, (R, 19); the velocity's of δv = v̂ − v (what a reported
+        velocity σ means), not of the filter's ξ_v (``eskf.delta_v_cov``)."""
+        return eskf.sigma(eskf.delta_v_cov(self.cov, self.v))
 
     # -- one filter interval -------------------------------------------------------------
     def epoch(
@@ -563,12 +566,15 @@ class Navigator:
         return self.odometer_ok & ~bad
 
     def _nhc_second_order(self, c_bn: np.ndarray) -> np.ndarray:
-        """(R, 2) variance of what the NHC's linearisation leaves out, the product of the
-        forward-speed error and the attitude error that turns it sideways (about body z) or
-        up (about body x): ``σ²_v,fwd σ²_ε``. Negligible while the odometer holds the speed;
-        without it (excluded) the speed error grows to the order of the speed, and an NHC
-        linearised at the wrong speed would "measure" pitch and heading (measured: 2–10σ
-        errors after 2 min of a dead odometer, 0.5–1.9σ with this term)."""
+        """(R, 2) variance of what the first-order model leaves out where the NHC reads it:
+        the product of the forward-speed error and the attitude error, ``σ²_v,fwd σ²_ε``
+        about body z (sideways) and x (up). The NHC itself is exact in ξ_v (``nav.eskf``),
+        but the dynamics turn the gyro bias into velocity through the *estimated* speed,
+        ``−[v̂×]Ĉδb_g``, and drop ``(Ĉδb_g)×δv``: the attitude drift since the speed became
+        uncertain times that speed error, which the NHC then reads as attitude. Negligible
+        while the odometer holds the speed (ξ_v's forward part is δv's); without it
+        (excluded) the speed error grows to the order of the speed (measured on a dead
+        odometer, 130 s: 1.6–8.8σ along the face without this term, 0.9–4.6σ with it)."""
         c_nb = c_bn.transpose(0, 2, 1)
         p_v = c_nb @ self.cov[:, eskf.VEL, eskf.VEL] @ c_bn
         p_e = c_nb @ self.cov[:, eskf.ATT, eskf.ATT] @ c_bn
@@ -724,6 +730,7 @@ def align_start(
     m = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]]) @ c_bn / g
     cov = np.zeros((eskf.N_STATES, eskf.N_STATES))
     cov[eskf.POS, eskf.POS] = np.eye(3) * 1e-6
+    # Standing, v = 0: the velocity error ξ_v = δv + [v̂×]ε is δv (nav.eskf), no correlation.
     cov[eskf.VEL, eskf.VEL] = np.eye(3) * 1e-8
     cov[eskf.BA, eskf.BA] = p_ba
     cov[eskf.ATT, eskf.BA] = m @ p_ba

@@ -3,8 +3,9 @@
 Each function returns a ``Measurement``: the innovation ``z`` = predicted − measured (so that
 ``z = H δx + noise`` for the error state of ``nav.eskf``, estimate minus truth), the Jacobian
 ``h`` and the variances. All are batched over R runs. ``Ĉ`` is ``C_b^n`` of the nominal state;
-with ``Ĉ = (I + [ε×])C`` one has ``Ĉᵀ v̂ ≈ Cᵀv + Ĉᵀ δv + Ĉᵀ[v̂×] ε`` (used by every body-frame
-velocity model below).
+with the velocity error ``ξ_v = v̂ − ΔC v``, ``ΔC = ĈCᵀ`` (``nav.eskf``), a body-frame velocity
+is exactly linear in it, ``Ĉᵀv̂ − Cᵀv = Ĉᵀ ξ_v`` (no attitude term: used by every body-frame
+velocity model below), and a ZUPT is exactly ``v̂ = ξ_v``.
 
 References: zero-velocity and zero-angular-rate updates, the non-holonomic constraint and the
 odometer: Groves 2013 (Principles of GNSS, Inertial and Multisensor Integrated Navigation
@@ -26,7 +27,7 @@ AIDING_KINDS = ("zupt", "nhc", "odometer", "fixes")
 @dataclass(frozen=True)
 class Measurement:
     z: np.ndarray  # (R, m)
-    h: np.ndarray  # (R, m, 16)
+    h: np.ndarray  # (R, m, N_STATES)
     var: np.ndarray  # (m,) or (R, m)
 
 
@@ -35,7 +36,7 @@ def _blank(r: int, m: int) -> np.ndarray:
 
 
 def zero_velocity(v_enu: np.ndarray, sd_mps: float) -> Measurement:
-    """ZUPT: the machine stands, v^n = 0. ``z = v̂``, ``H = [0 I 0 …]``."""
+    """ZUPT: the machine stands, v^n = 0. ``z = v̂ = ξ_v`` exactly, ``H = [0 I 0 …]``."""
     h = _blank(len(v_enu), 3)
     h[:, :, eskf.VEL] = np.eye(3)
     return Measurement(v_enu.copy(), h, np.full(3, sd_mps**2))
@@ -66,15 +67,14 @@ def body_velocity(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Velocity of the point at ``lever_m`` (body axes) in body axes, and its Jacobian (R,3,19).
 
-    ``v_p = Ĉᵀ v̂ + ω̂_nb × l``; ``δv_p = Ĉᵀ δv + Ĉᵀ[v̂×] ε + [l×] δb_g`` (a gyro bias error
-    −δb_g in ω̂ moves ``ω × l`` by ``l × δb_g``).
+    ``v_p = Ĉᵀ v̂ + ω̂_nb × l``; ``v̂_p − v_p = Ĉᵀ ξ_v + [l×] δb_g``, exact for any attitude
+    error (a gyro bias error −δb_g in ω̂ moves ``ω × l`` by ``l × δb_g``).
     """
     c_nb = c_bn.transpose(0, 2, 1)
     lever = np.broadcast_to(lever_m, v_enu.shape)
     v_p = np.einsum("rij,rj->ri", c_nb, v_enu) + np.cross(omega_nb_b, lever)
     h = _blank(len(v_enu), 3)
     h[:, :, eskf.VEL] = c_nb
-    h[:, :, eskf.ATT] = c_nb @ eskf.skew(v_enu)
     h[:, :, eskf.BG] = eskf.skew(lever)
     h[:, :, eskf.BGM] = h[:, :, eskf.BG]
     return v_p, h

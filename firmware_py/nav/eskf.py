@@ -10,21 +10,42 @@ Error state (``N_STATES`` = 19), each *estimate minus truth*, ENU navigation fra
 index  symbol    meaning
 ====== ========= ===================================================================
 0–2    δr        position error, local E, N, U (m)
-3–5    δv        velocity error, E, N, U (m/s)
-6–8    ε         attitude error, ``Ĉ_b^n = (I + [ε×]) C_b^n`` (rad, nav axes; ε_U is the
-                 heading error, positive counter-clockwise as heading is)
+3–5    ξ_v       velocity error in the rotated ("invariant") form, ``ξ_v = v̂ − ΔC v`` with
+                 ``ΔC = Ĉ_b^n (C_b^n)ᵀ``, E, N, U (m/s); to first order ``ξ_v = δv + [v̂×]ε``
+                 with ``δv = v̂ − v`` (``delta_v_cov`` converts for reporting)
+6–8    ε         attitude error, ``Ĉ_b^n = exp([ε×]) C_b^n = ΔC C_b^n`` (rad, nav axes; ε_U is
+                 the heading error, positive counter-clockwise as heading is)
 9–11   δb_g      fused gyro bias error, constant part, body axes (rad/s)
 12–14  δm_g      fused gyro bias error, in-run (Gauss–Markov) part, body axes (rad/s)
 15–17  δb_a      fused accelerometer bias error, body axes (m/s²)
 18     δs        odometer scale-factor error (fraction)
 ====== ========= ===================================================================
 
-Error dynamics (Groves, *Principles of GNSS, Inertial and Multisensor Integrated Navigation
-Systems*, 2nd ed. 2013, §14.2.4, local-navigation-frame form, with his ``δψ`` = our ε):
+Why ξ_v: it is the velocity part of the right-invariant error of Barrau & Bonnabel ("The
+invariant extended Kalman filter as a stable observer", IEEE TAC 62(4), 2017), equivalently
+``Ĉ`` times the body-axes velocity error ``Ĉᵀv̂ − Cᵀv``. Every body-frame velocity measurement
+(NHC, odometer) is then exactly linear, ``Ĉᵀv̂ − Cᵀv = Ĉᵀ ξ_v``, and a ZUPT is ``v̂ = ξ_v``
+exactly: with ``δv`` they drop the bilinear term ``Ĉᵀ[δv×]ε`` (heading error × along-track
+speed error), which the filter reads as heading information (docs/AIDING.md §5).
+
+Error dynamics. In the ``δv`` form (Groves, *Principles of GNSS, Inertial and Multisensor
+Integrated Navigation Systems*, 2nd ed. 2013, §14.2.4, local-navigation-frame form, with his
+``δψ`` = our ε):
 
 * ``ε̇  = −[ω_in^n×] ε − δω_in^n(δv, δr) − Ĉ (δb_g + δm_g) + Ĉ w_g``
 * ``δv̇ = −[f^n×] ε − [(2ω_ie^n + ω_en^n)×] δv + (2g/R) δr_U ê_U − Ĉ δb_a + Ĉ w_a``
 * ``δṙ = δv``
+
+and ``ξ_v = δv + [v̂×]ε`` is the linear map ``x_ξ = T x`` with ``T = I`` but for the block
+(velocity, attitude) ``[v̂×]``. So ``F_ξ = T F T⁻¹ + Ṫ T⁻¹`` (``Ṫ T⁻¹ = Ṫ``: its one block
+``[v̂̇×]``, ``v̂̇ = f^n + g^n − (2ω_ie^n + ω_en^n) × v̂``) and ``Q_ξ = T Q Tᵀ``. The
+specific-force term cancels: ``−[f^n×]ε + [f^n×]ε``, leaving ``[g^n×]ε`` (the same as the
+``δv`` form at rest, where ``f^n = −g^n``); the gyro bias enters the velocity as
+``−[v̂×]Ĉ(δb_g + δm_g)``, and the position as ``δṙ = ξ_v − [v̂×]ε`` (heading error × distance
+now shows in the position dynamics, where the dropped second-order ``[ε×]ξ_v`` is harmless).
+The transform is applied to ``F`` in ``transition``: the ``δv``-form model above stays the one
+written down.
+
 * gyro bias: a random constant (the turn-on bias, measured at start-up and at every stop) plus
   a first-order Gauss–Markov in-run part, ``ṁ = −m/τ + w``, ``q = 2σ²/τ`` — the split the
   sensor really has; one decaying state would forget the constant part and "observe" heading
@@ -151,18 +172,40 @@ def transition(
     f[:, ATT, BG] = -c_bn
     f[:, ATT, BGM] = -c_bn
     f[:, BGM, BGM] = -np.eye(3) / p.gyro_bias_tau_s
-
-    fdt = f * dt_s
-    phi = _EYE + fdt + 0.5 * (fdt @ fdt)
     q = np.zeros(N_STATES)
     q[VEL] = p.accel_noise**2
     q[ATT] = p.gyro_noise**2
     q[BGM] = 2.0 * p.gyro_bias_sigma**2 / p.gyro_bias_tau_s
     q[BA] = p.accel_bias_rw**2
     q[SCALE] = p.odo_scale_rw**2
-    qm = np.diag(q)
-    qd = 0.5 * (phi * q[None, None, :] @ phi.transpose(0, 2, 1) + qm) * dt_s
+    qm = np.broadcast_to(np.diag(q), (r, N_STATES, N_STATES)).copy()
+
+    # To the ξ_v form (module doc): F_ξ = T F T⁻¹ + Ṫ, Q_ξ = T Q Tᵀ, T = I + [v̂×] at (v, ε).
+    vx = skew(v_enu)
+    f[:, VEL, :] += vx @ f[:, ATT, :]
+    f[:, :, ATT] -= f[:, :, VEL] @ vx
+    g_n = np.zeros((r, 3))
+    g_n[:, 2] = -g
+    v_dot = f_n + g_n - np.cross(2.0 * w_ie + w_en, v_enu)
+    f[:, VEL, ATT] += skew(v_dot)
+    q_att = qm[:, ATT, ATT].copy()
+    qm[:, VEL, VEL] += vx @ q_att @ vx.transpose(0, 2, 1)
+    qm[:, VEL, ATT] = vx @ q_att
+    qm[:, ATT, VEL] = qm[:, VEL, ATT].transpose(0, 2, 1)
+
+    fdt = f * dt_s
+    phi = _EYE + fdt + 0.5 * (fdt @ fdt)
+    qd = 0.5 * (phi @ qm @ phi.transpose(0, 2, 1) + qm) * dt_s
     return phi, qd
+
+
+def delta_v_cov(cov: np.ndarray, v_enu: np.ndarray) -> np.ndarray:
+    """The covariance ``cov`` (R,n,n) of the ξ_v form with its velocity block turned into that
+    of ``δv = v̂ − v`` (what a reported velocity σ means): ``T⁻¹ P T⁻ᵀ``, ``δv = ξ_v − [v̂×]ε``.
+    ``v_enu`` (R,3) the nominal velocity."""
+    t_inv = np.broadcast_to(np.eye(cov.shape[-1]), cov.shape).copy()
+    t_inv[:, VEL, ATT] = -skew(v_enu)
+    return t_inv @ cov @ t_inv.transpose(0, 2, 1)
 
 
 def propagate(cov: np.ndarray, phi: np.ndarray, qd: np.ndarray) -> np.ndarray:
@@ -222,5 +265,5 @@ def update(
 
 
 def sigma(cov: np.ndarray) -> np.ndarray:
-    """1σ of every state, (R,19)."""
+    """1σ of every state, (R,19) (velocity: ξ_v's; ``delta_v_cov`` first for δv's)."""
     return np.sqrt(np.maximum(np.diagonal(cov, axis1=1, axis2=2), 0.0))

@@ -123,7 +123,7 @@ class Smoothed:
     """The smoothed solution at every recorded interval end: ``t_s`` (E,); per run (R, E, …)
     the nominal arrays of ``NOMINAL`` (smoothed; ``chainage_m`` is the forward odometer's),
     ``correction`` δx_s (the forward state's smoothed error, 19), ``sigma`` the smoothed 1σ of
-    every error state (19) and ``cov_pos`` the smoothed position covariance (3×3)."""
+    every error state (19; the velocity's of δv = v̂ − v) and ``cov_pos`` the smoothed position covariance (3×3)."""
 
     t_s: np.ndarray
     state: dict[str, np.ndarray]
@@ -138,6 +138,7 @@ def rts(
     posterior_cov: Callable[[int], np.ndarray],
     feedback_sum: Callable[[int], np.ndarray],
     progress: Callable[[int, int], None] | None = None,
+    reported: Callable[[int, np.ndarray], np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The backward pass (module doc) of any feedback filter of n states over R runs.
 
@@ -145,7 +146,12 @@ def rts(
     ``posterior_cov(k)`` → P⁺_k (R,n,n); ``feedback_sum(k)`` → Δ_k (R,n). Returns
     (δx_s (R,E,n), smoothed 1σ (R,E,n), smoothed covariance of the first three states
     (R,E,3,3)). ``progress(done, total)`` is called at every tenth of the intervals.
+    ``reported(k, P)``: the covariance whose 1σ is returned, from interval k's smoothed one
+    (default P itself).
     """
+    def sd(k: int, p: np.ndarray) -> np.ndarray:
+        return eskf.sigma(p if reported is None else reported(k, p))
+
     e_n = n_intervals
     if e_n < 1:
         raise ValueError("smoother: no filter interval recorded")
@@ -155,7 +161,7 @@ def rts(
     sig = np.zeros((r, e_n, n))
     cpos = np.zeros((r, e_n, 3, 3))
     ds = np.zeros((r, n))
-    sig[:, -1] = eskf.sigma(p_s)
+    sig[:, -1] = sd(e_n - 1, p_s)
     cpos[:, -1] = p_s[:, 0:3, 0:3]
     eye = np.eye(n)
     tenths = {round(e_n * j / 10) for j in range(1, 10)}
@@ -177,7 +183,7 @@ def rts(
         p_s = icf @ p_post @ icf.transpose(0, 2, 1) + c @ (qd + p_s) @ c.transpose(0, 2, 1)
         p_s = 0.5 * (p_s + p_s.transpose(0, 2, 1))
         corr[:, k] = ds
-        sig[:, k] = eskf.sigma(p_s)
+        sig[:, k] = sd(k, p_s)
         cpos[:, k] = p_s[:, 0:3, 0:3]
         if progress is not None and e_n - 1 - k in tenths:
             progress(e_n - 1 - k, e_n)
@@ -189,9 +195,10 @@ def rts(
 def smooth(rec: Recorder, progress: Callable[[int, int], None] | None = None) -> Smoothed:
     """The smoothed solution of everything ``rec`` holds (``rts``, then the feedback of the
     smoothed errors into the forward nominal states)."""
-    corr, sig, cpos = rts(len(rec), rec.transition, rec.posterior_cov, rec.feedback_sum,
-                          progress)
     nom = rec.nominal()
+    # The velocity σ of δv = v̂ − v, as the filter reports it (``Navigator.sigma``).
+    corr, sig, cpos = rts(len(rec), rec.transition, rec.posterior_cov, rec.feedback_sum,
+                          progress, lambda k, p: eskf.delta_v_cov(p, nom["v"][:, k]))
     state = dict(nom)
     state.update(aided.feed_back({k: nom[k] for k in aided.NOMINAL_KEYS}, corr))
     return Smoothed(np.asarray(rec.t_s), state, corr, sig, cpos)

@@ -26,10 +26,103 @@ def truth() -> dict[str, np.ndarray]:
 
 
 def _perturbed(t: dict, dx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The estimate for the error dx (estimate minus truth): Ĉ = exp([ε×]) C, v̂ = v + δv,
-    ω̂ = ω − (δb_g + δm_g)."""
-    c_hat = _rot(dx[eskf.ATT]) @ t["c"]
-    return c_hat, t["v"] + dx[eskf.VEL], t["w"] - dx[eskf.BG] - dx[eskf.BGM]
+    """The estimate for the error dx (estimate minus truth): Ĉ = ΔC C with ΔC = exp([ε×]),
+    v̂ = ΔC v + ξ_v, ω̂ = ω − (δb_g + δm_g)."""
+    dc = _rot(dx[eskf.ATT])
+    return dc @ t["c"], dc @ t["v"] + dx[eskf.VEL], t["w"] - dx[eskf.BG] - dx[eskf.BGM]
+
+
+def _finite_dx(rng: np.random.Generator) -> np.ndarray:
+    """A large error: 3° of attitude about a random axis, cm/s of velocity, 0.1 °/s of bias."""
+    dx = np.zeros(eskf.N_STATES)
+    axis = rng.standard_normal(3)
+    dx[eskf.ATT] = math.radians(3.0) * axis / np.linalg.norm(axis)
+    dx[eskf.VEL] = 0.02 * rng.standard_normal(3)
+    dx[eskf.BG] = math.radians(0.1) * rng.standard_normal(3)
+    dx[eskf.BGM] = math.radians(0.05) * rng.standard_normal(3)
+    return dx
+
+
+def _errors_of(t: dict, c_hat: np.ndarray, v_hat: np.ndarray, w_hat: np.ndarray) -> np.ndarray:
+    """The error state of an estimate, from the definitions alone (nav.eskf): ε = log(ĈCᵀ),
+    ξ_v = v̂ − ĈCᵀ v, δb = ω − ω̂ (here all in the constant part)."""
+    dc = c_hat @ t["c"].T
+    a = math.acos(0.5 * (np.trace(dc) - 1.0))
+    w = 0.5 * np.array([dc[2, 1] - dc[1, 2], dc[0, 2] - dc[2, 0], dc[1, 0] - dc[0, 1]])
+    dx = np.zeros(eskf.N_STATES)
+    dx[eskf.ATT] = w * a / math.sin(a)
+    dx[eskf.VEL] = v_hat - dc @ t["v"]
+    dx[eskf.BG] = t["w"] - w_hat
+    return dx
+
+
+def test_body_velocity_is_exactly_linear_in_the_error_state(truth: dict) -> None:
+    # A finite error (3° of attitude): the predicted minus the true body velocity of the
+    # lever-arm point equals H δx to rounding, δx formed from the definitions; the δv form's
+    # linearisation (H_att = Ĉᵀ[v̂×], H_vel = Ĉᵀ, δv = v̂ − v) misses the bilinear Ĉᵀ[δv×]ε.
+    rng = np.random.default_rng(11)
+    lever = np.array([-0.5, 2.0, -0.8])
+    v_true = truth["c"].T @ truth["v"] + np.cross(truth["w"], lever)
+    for _ in range(5):
+        c_hat, v_hat, w_hat = _perturbed(truth, _finite_dx(rng))
+        dx = _errors_of(truth, c_hat, v_hat, w_hat)
+        v_p, h = aiding.body_velocity(v_hat[None], c_hat[None], w_hat[None], lever)
+        assert v_p[0] - v_true == pytest.approx(h[0] @ dx, rel=0.0, abs=1e-15)
+        dv_form = c_hat.T @ (v_hat - truth["v"] + eskf.skew(v_hat) @ dx[eskf.ATT])
+        assert np.abs(c_hat.T @ v_hat - truth["c"].T @ truth["v"] - dv_form).max() > 1e-5
+
+
+def test_nhc_and_zupt_innovations_are_exactly_h_dx(truth: dict) -> None:
+    # NHC: the true contact point moves only along body y; ZUPT: the truth stands. Both
+    # innovations (predicted minus true, the truth's being zero) are H δx for a 3° error.
+    rng = np.random.default_rng(12)
+    lever = np.array([0.3, -1.2, -0.9])
+    c = truth["c"]
+    v_fwd = c @ (np.array([0.0, 0.15, 0.0]) - np.cross(truth["w"], lever))
+    moving = dict(truth, v=v_fwd)
+    standing = dict(truth, v=np.zeros(3))
+    for _ in range(5):
+        err = _finite_dx(rng)
+        c_hat, v_hat, w_hat = _perturbed(moving, err)
+        dx = _errors_of(moving, c_hat, v_hat, w_hat)
+        m = aiding.nonholonomic(v_hat[None], c_hat[None], w_hat[None], lever, 0.01)
+        assert m.z[0] == pytest.approx(m.h[0] @ dx, rel=0.0, abs=1e-15)
+        c_hat, v_hat, w_hat = _perturbed(standing, err)
+        dx = _errors_of(standing, c_hat, v_hat, w_hat)
+        m = aiding.zero_velocity(v_hat[None], 0.001)
+        assert m.z[0] == pytest.approx(m.h[0] @ dx, rel=0.0, abs=1e-15)
+
+
+def test_odometer_innovation_is_exactly_h_dx(truth: dict) -> None:
+    # The drive reads (1 + s) × the contact point's true forward speed; with the scale's
+    # Jacobian taken at that speed the innovation is H δx exactly, for a 3° attitude error
+    # and a 0.5 % scale error.
+    rng = np.random.default_rng(13)
+    lever = np.array([0.2, 0.4, -1.1])
+    s_true = 0.01
+    v_fwd = (truth["c"].T @ truth["v"] + np.cross(truth["w"], lever))[1]
+    for ds in (0.005, -0.004):
+        c_hat, v_hat, w_hat = _perturbed(truth, _finite_dx(rng))
+        dx = _errors_of(truth, c_hat, v_hat, w_hat)
+        dx[eskf.SCALE] = ds
+        v_p, h_p = aiding.body_velocity(v_hat[None], c_hat[None], w_hat[None], lever)
+        m = aiding.odometer_speed(v_p[:, 1], h_p[:, 1], np.array([(1 + s_true) * v_fwd]),
+                                  np.array([s_true + ds]), 0.01, np.array([v_fwd]))
+        assert m.z[0, 0] == pytest.approx(m.h[0, 0] @ dx, rel=0.0, abs=1e-15)
+
+
+def test_feed_back_is_the_exact_inverse_of_the_error_definition(truth: dict) -> None:
+    # Feeding back a finite error state (3°, cm/s) recovers the truth's attitude and velocity.
+    rng = np.random.default_rng(14)
+    dx = _finite_dx(rng)
+    c_hat, v_hat, _ = _perturbed(truth, dx)
+    lead = (1,)
+    nom = {k: np.zeros(lead + (w,)) for k, w in (("d", 3), ("bg", 3), ("mg", 3), ("ba", 3))}
+    nom.update(lat=np.full(lead, LAT), lon=np.zeros(lead), h=np.zeros(lead),
+               scale=np.zeros(lead), v=v_hat[None], q=np.array([att.quat_from_dcm(c_hat)]))
+    out = aided.feed_back(nom, dx[None])
+    assert out["v"][0] == pytest.approx(truth["v"], rel=0.0, abs=1e-15)
+    assert att.dcm_from_quat_array(out["q"])[0] == pytest.approx(truth["c"], rel=0.0, abs=1e-14)
 
 
 def _random_dx(rng: np.random.Generator) -> np.ndarray:

@@ -117,3 +117,93 @@ def test_process_noise_integrates_to_a_random_walk() -> None:
 def test_bad_parameters_name_the_field(field: str, value: float) -> None:
     with pytest.raises(NavInputError, match=field):
         _params(**{field: value})
+
+
+def _rot(v: np.ndarray) -> np.ndarray:
+    """exp([v×]), Rodrigues."""
+    a = float(np.linalg.norm(v))
+    k = eskf.skew(v / a)
+    return np.eye(3) + math.sin(a) * k + (1.0 - math.cos(a)) * (k @ k)
+
+
+def _log(c: np.ndarray) -> np.ndarray:
+    """The rotation vector of rotation matrix c (angle below π)."""
+    a = math.acos(max(-1.0, min(1.0, 0.5 * (np.trace(c) - 1.0))))
+    w = 0.5 * np.array([c[2, 1] - c[1, 2], c[0, 2] - c[2, 0], c[1, 0] - c[0, 1]])
+    return w * (a / math.sin(a) if a > 1e-12 else 1.0)
+
+
+def test_transition_against_the_nonlinear_strapdown() -> None:
+    # Two strapdown runs over one interval, the truth and an estimate started off by a small
+    # error state x0 and fed samples with bias errors: the error state at the end, formed from
+    # its definitions (ε = log(ĈCᵀ), ξ_v = v̂ − ĈCᵀv, δr = d̂ − d), must be Φ x0. A fast,
+    # accelerating and turning machine makes the ξ_v form's terms large: −[v̂×]ε into position,
+    # [v̂̇×]ε and −[v̂×]Ĉδb_g into velocity (the δv form's Φ is 60 % off the position's
+    # change here, 20 % off the velocity's).
+    from firmware_py.nav import attitude as att
+    from firmware_py.nav import strapdown
+
+    rate, k = 100.0, 10
+    dt = k / rate
+    g = earth.gravity(LAT, 100.0)
+    q0 = att.quat_from_angles(0.4, 0.05, -0.03)
+    c0 = np.asarray(att.dcm_from_quat(q0))
+    v0 = np.array([3.0, -4.0, 0.5])
+    w_b = np.array([0.02, -0.01, 0.05])
+    f_b = c0.T @ np.array([0.4, 0.3, g - 0.1])  # 0.5 m/s² horizontal, 0.1 down
+    x0 = np.zeros(eskf.N_STATES)
+    x0[eskf.POS] = [0.2, -0.1, 0.05]
+    x0[eskf.VEL] = [1e-3, -2e-3, 5e-4]
+    x0[eskf.ATT] = [2e-4, -1e-4, 3e-4]
+    x0[eskf.BG] = [1e-4, 2e-4, -1.5e-4]
+    x0[eskf.BA] = [2e-3, -1e-3, 1e-3]
+    rm, rn = earth.radii(LAT)
+    dc0 = _rot(x0[eskf.ATT])
+
+    def run(q, v, lat, lon, h, d, gyro, acc):
+        st = strapdown.NavState(t_s=0.0, q=q, v_enu=tuple(v), lat_rad=lat, lon_rad=lon,
+                                h_m=h, d_enu=tuple(d), gyro_prev_rps=tuple(gyro),
+                                accel_prev_mps2=tuple(acc))
+        hist = strapdown.integrate(st, np.tile(gyro, (k, 1)), np.tile(acc, (k, 1)), 1 / rate)
+        return (np.asarray(att.dcm_from_quat(hist.q[-1])), hist.v_enu[-1], hist.d_enu[-1],
+                hist.lat_rad[-1], hist.h_m[-1])
+
+    c1, v1, d1, _, _ = run(q0, v0, LAT, 0.0, 100.0, np.zeros(3), w_b, f_b)
+    q_hat = att.quat_from_dcm(dc0 @ c0)
+    acc_hat = f_b - x0[eskf.BA]
+    c1h, v1h, d1h, lat1h, h1h = run(
+        q_hat, dc0 @ v0 + x0[eskf.VEL], LAT + x0[1] / (rm + 100.0),
+        x0[0] / ((rn + 100.0) * math.cos(LAT)), 100.0 + x0[2], x0[eskf.POS],
+        w_b - x0[eskf.BG], acc_hat)
+    dc1 = c1h @ c1.T
+    x1 = x0.copy()
+    x1[eskf.POS] = d1h - d1
+    x1[eskf.VEL] = v1h - dc1 @ v1
+    x1[eskf.ATT] = _log(dc1)
+    # The filter's nominal at the interval's end (``Navigator.epoch_stages``).
+    phi, _ = eskf.transition(c1h[None], (c1h @ acc_hat)[None], v1h[None], np.array([lat1h]),
+                             np.array([h1h]), dt, _params())
+    pred = phi[0] @ x0
+    for blk in (eskf.POS, eskf.VEL, eskf.ATT):
+        change = np.linalg.norm(x1[blk] - x0[blk])
+        assert np.linalg.norm(pred[blk] - x1[blk]) < 0.01 * change, blk
+
+
+def test_delta_v_covariance_is_that_of_the_sampled_velocity_errors() -> None:
+    # Draw (ξ_v, ε) from a covariance about a nominal v̂, form the truth from the definition,
+    # v = exp(−[ε×])(v̂ − ξ_v), and compare the sample covariance of δv = v̂ − v (and its
+    # cross term with ε) with delta_v_cov's.
+    rng = np.random.default_rng(7)
+    v_hat = np.array([0.12, -0.15, 0.01])
+    a = rng.standard_normal((6, 6)) * np.r_[1e-3, 1e-3, 1e-3, 1e-2, 1e-2, 2e-2][:, None]
+    p6 = a @ a.T
+    cov = np.eye(eskf.N_STATES) * 1e-6
+    cov[3:9, 3:9] = p6
+    xs = rng.multivariate_normal(np.zeros(6), p6, size=40000)
+    dv = np.array([v_hat - _rot(-x[3:]) @ (v_hat - x[:3]) for x in xs])
+    emp = np.cov(np.c_[dv, xs[:, 3:]].T)
+    want = eskf.delta_v_cov(cov[None], v_hat[None])[0][3:9, 3:9]
+    sd = np.sqrt(np.diag(want))
+    # Sampling error of a covariance over 40000 draws: ≈ 1 % of σ_i σ_j.
+    assert np.all(np.abs(emp - want) < 0.03 * np.outer(sd, sd))
+    assert not np.allclose(want[0:3, 0:3], p6[0:3, 0:3], rtol=0.1)  # the conversion matters
