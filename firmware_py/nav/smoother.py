@@ -123,7 +123,8 @@ class Smoothed:
     """The smoothed solution at every recorded interval end: ``t_s`` (E,); per run (R, E, …)
     the nominal arrays of ``NOMINAL`` (smoothed; ``chainage_m`` is the forward odometer's),
     ``correction`` δx_s (the forward state's smoothed error, 19), ``sigma`` the smoothed 1σ of
-    every error state (19; the velocity's of δv = v̂ − v) and ``cov_pos`` the smoothed position covariance (3×3)."""
+    every error state (19; the velocity's of δv = v̂ − v) and ``cov_pos`` the smoothed
+    position covariance (3×3)."""
 
     t_s: np.ndarray
     state: dict[str, np.ndarray]
