@@ -86,6 +86,7 @@ BA = slice(15, 18)
 SCALE = 18
 
 _EYE = np.eye(N_STATES)
+_DIAG = np.arange(N_STATES)
 
 
 @dataclass(frozen=True)
@@ -158,7 +159,8 @@ def transition(
 
     f = np.zeros((r, N_STATES, N_STATES))
     f[:, POS, VEL] = np.eye(3)
-    f[:, VEL, VEL] = -skew(2.0 * w_ie + w_en)
+    coriolis = skew(2.0 * w_ie + w_en)
+    f[:, VEL, VEL] = -coriolis
     f[:, VEL, ATT] = -skew(f_n)
     f[:, VEL, BA] = -c_bn
     f[:, 5, 2] = 2.0 * g / (np.sqrt(rm * rn) + h_m)  # gravity gradient 2g/R
@@ -178,20 +180,22 @@ def transition(
     q[BGM] = 2.0 * p.gyro_bias_sigma**2 / p.gyro_bias_tau_s
     q[BA] = p.accel_bias_rw**2
     q[SCALE] = p.odo_scale_rw**2
-    qm = np.broadcast_to(np.diag(q), (r, N_STATES, N_STATES)).copy()
+    qm = np.zeros((r, N_STATES, N_STATES))
+    qm[:, _DIAG, _DIAG] = q
 
-    # To the ξ_v form (module doc): F_ξ = T F T⁻¹ + Ṫ, Q_ξ = T Q Tᵀ, T = I + [v̂×] at (v, ε).
+    # To the ξ_v form (module doc): F_ξ = T F T⁻¹ + Ṫ, Q_ξ = T Q Tᵀ, T = I + [v̂×] at (v, ε);
+    # Ṫ's block [v̂̇×], v̂̇ = fⁿ + gⁿ − (2ω_ie + ω_en) × v̂, gⁿ = (0, 0, −g).
     vx = skew(v_enu)
     f[:, VEL, :] += vx @ f[:, ATT, :]
     f[:, :, ATT] -= f[:, :, VEL] @ vx
-    g_n = np.zeros((r, 3))
-    g_n[:, 2] = -g
-    v_dot = f_n + g_n - np.cross(2.0 * w_ie + w_en, v_enu)
+    v_dot = f_n - np.einsum("rij,rj->ri", coriolis, v_enu)
+    v_dot[:, 2] -= g
     f[:, VEL, ATT] += skew(v_dot)
-    q_att = qm[:, ATT, ATT].copy()
-    qm[:, VEL, VEL] += vx @ q_att @ vx.transpose(0, 2, 1)
-    qm[:, VEL, ATT] = vx @ q_att
-    qm[:, ATT, VEL] = qm[:, VEL, ATT].transpose(0, 2, 1)
+    # The gyro's white noise is isotropic, q_g I: T Q Tᵀ adds [v̂×] q_g [v̂×]ᵀ and its cross terms.
+    vq = vx * p.gyro_noise**2
+    qm[:, VEL, VEL] -= vq @ vx
+    qm[:, VEL, ATT] = vq
+    qm[:, ATT, VEL] = -vq
 
     fdt = f * dt_s
     phi = _EYE + fdt + 0.5 * (fdt @ fdt)
