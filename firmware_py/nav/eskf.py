@@ -41,8 +41,9 @@ and ``ξ_v = δv + [v̂×]ε`` is the linear map ``x_ξ = T x`` with ``T = I`` b
 ``[v̂̇×]``, ``v̂̇ = f^n + g^n − (2ω_ie^n + ω_en^n) × v̂``) and ``Q_ξ = T Q Tᵀ``. The
 specific-force term cancels: ``−[f^n×]ε + [f^n×]ε``, leaving ``[g^n×]ε`` (the same as the
 ``δv`` form at rest, where ``f^n = −g^n``); the gyro bias enters the velocity as
-``−[v̂×]Ĉ(δb_g + δm_g)``, and the position as ``δṙ = ξ_v − [v̂×]ε`` (heading error × distance
-now shows in the position dynamics, where the dropped second-order ``[ε×]ξ_v`` is harmless).
+``−[v̂×]Ĉ(δb_g + δm_g)``; and ``δṙ = ξ_v − [v̂×]ε`` (heading error × distance now shows in
+the position dynamics). What this first order drops, ``(Ĉδb_g)×δv`` and ``[ε×]ξ_v``, is
+nothing while the odometer holds the speed (docs/AIDING.md §5 for when it does not).
 The transform is applied to ``F`` in ``transition``: the ``δv``-form model above stays the one
 written down.
 
