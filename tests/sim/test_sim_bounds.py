@@ -9,7 +9,8 @@ import math
 import numpy as np
 import pytest
 
-from firmware_py.sim.bounds import bound_from_timeline
+from firmware_py.sim import aided
+from firmware_py.sim.bounds import bound_from_timeline, heading_bound
 
 
 def test_bound_matches_the_closed_form_of_a_stand_then_a_run():
@@ -36,3 +37,18 @@ def test_across_face_grows_as_heading_times_distance():
                               turn_on_sd=0.0)
     assert got["across_m"] == pytest.approx(200.0 * 0.01, rel=1e-6)
     assert got["heading_deg"] == pytest.approx(math.degrees(0.01), rel=1e-9)
+
+
+@pytest.mark.parametrize("preset", ["adis16448", "mpu6050"])
+def test_navigator_sigma_without_fixes_is_the_bound(preset):
+    """longwall-pass without fixes, four units: the filter's final heading and across-face σ
+    against the bound (the σ is the covariance's, a property of the model and the trajectory,
+    so one seed; 10 Hz keeps it short). Below the bound the filter claims heading no
+    measurement gives (the δv-form filter reported 1.50° against 2.18° for the ADIS16448);
+    far above it, it throws away what the stops' bias measurements give."""
+    res = aided.run("longwall-pass", preset, runs=1, rate_hz=10.0,
+                    kinds=frozenset({"zupt", "nhc", "odometer"}), solutions=("differential",))
+    sigma = res.sigma["differential"][0, -1]
+    bound = heading_bound(preset, 4, "longwall-pass", 0.1)
+    assert 0.95 * bound["heading_deg"] <= sigma[0] <= 1.2 * bound["heading_deg"]
+    assert 0.95 * bound["across_m"] <= sigma[-1] <= 1.2 * bound["across_m"]
