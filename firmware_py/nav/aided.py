@@ -13,7 +13,8 @@ for the simulator's Monte Carlo). Each filter interval (``filter_rate_hz``, defa
    (``_odometer_health``: a failing odometer is excluded and readmitted after a probation);
 4. applies the measurements that exist now, each its own gated Joseph update: standing →
    ZUPT + ZARU (and a face-end fix when the corrected chainage is within ``fix_window_m`` of a
-   configured end); moving → NHC and the odometer's speed;
+   configured end); moving → NHC and the odometer's distance (the residual ``odo_x`` between
+   the filter's forward distance of the contact point and the odometer's, ``eskf`` state ξ);
 5. feeds the estimated errors back into the nominal state and zeroes the error state.
 
 The error state, its units and sign convention are those of ``nav.eskf``.
@@ -37,7 +38,7 @@ from firmware_py.recording import FaceEnd  # the survey datum, shared with the f
 if TYPE_CHECKING:
     from firmware_py.nav.smoother import Recorder
 
-_SPEED_TAU_S = 2.0  # smoothing of the drive speed the odometer's scale Jacobian is taken at
+_SPEED_BASE = 10  # intervals of the drive speed the scale's Jacobians are taken at
 _FIX_GATE_PROB = 1e-12
 _FIX_SD_FLOOR_M = 1e-3
 _REF_MAX = 50  # intervals in the stand's running reference: it follows a slow drift
@@ -74,9 +75,12 @@ class AidingConfig:
     web_enu_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     fix_window_m: float = 20.0
     fix_after_s: float = 2.0
+    # The reading's position error (rack pitch and backlash, m, 1σ): the distance update's.
+    odometer_noise_m: float = 0.002
     # Odometer health (``Navigator._odometer_health``): exclusion after this long of gated
     # speed innovations, at once for one beyond the jump quantile, or for a windowed mean
-    # innovation beyond the slip quantile; readmission after a clean probation.
+    # innovation or a slip estimate beyond the slip quantile; readmission after a clean
+    # probation.
     odometer_fault_s: float = 1.0
     odometer_jump_prob: float = 1e-9
     odometer_slip_window_s: float = 20.0
@@ -96,7 +100,7 @@ class AidingConfig:
         for name in ("filter_rate_hz", "zupt_sd_mps", "nhc_sd_mps", "odometer_sd_mps",
                      "still_window_s", "fix_window_m", "still_gyro_rps", "still_accel_mps2",
                      "odometer_fault_s", "odometer_slip_window_s", "odometer_probation_s",
-                     "odometer_count_m"):
+                     "odometer_count_m", "odometer_noise_m"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise NavInputError(f"aiding {name}: {v!r}, must be > 0")
@@ -139,12 +143,12 @@ class Counts:
     gated: dict[str, np.ndarray]
 
 
-NOMINAL_KEYS = ("d", "lat", "lon", "h", "v", "q", "bg", "mg", "ba", "scale")
+NOMINAL_KEYS = ("d", "lat", "lon", "h", "v", "q", "bg", "mg", "ba", "scale", "slip", "odo_x")
 
 
 def feed_back(nom: dict[str, np.ndarray], dx: np.ndarray) -> dict[str, np.ndarray]:
     """The nominal state ``nom`` (``NOMINAL_KEYS`` → arrays with leading axes L) corrected by
-    the estimated errors ``dx`` (L + (19,), estimate minus truth): the filter's feedback."""
+    the estimated errors ``dx`` (L + (21,), estimate minus truth): the filter's feedback."""
     lead = dx.shape[:-1]
     rm, rn = earth.radii_array(nom["lat"].reshape(-1))
     rm, rn = rm.reshape(lead), rn.reshape(lead)
@@ -161,6 +165,8 @@ def feed_back(nom: dict[str, np.ndarray], dx: np.ndarray) -> dict[str, np.ndarra
     out["mg"] = nom["mg"] - dx[..., eskf.BGM]
     out["ba"] = nom["ba"] - dx[..., eskf.BA]
     out["scale"] = nom["scale"] - dx[..., eskf.SCALE]
+    out["slip"] = nom["slip"] - dx[..., eskf.SLIP]
+    out["odo_x"] = nom["odo_x"] - dx[..., eskf.ODO]
     return out
 
 
@@ -203,7 +209,13 @@ class Navigator:
         self.bg = np.array(gyro_bias, dtype=float).reshape(self.r, 3)  # constant part
         self.mg = np.zeros((self.r, 3))  # in-run (Gauss–Markov) part
         self.ba = np.array(accel_bias, dtype=float).reshape(self.r, 3)
-        self.scale = np.zeros(self.r)
+        self.scale = np.zeros(self.r)  # the odometer's scale, constant part
+        self.slip = np.zeros(self.r)  # its slip (Gauss–Markov) part
+        # The odometer residual (m, eskf state ξ), re-referenced (``_odo_rebase``) at the next
+        # interval's start whenever a moving interval did not apply it.
+        self.odo_x = np.zeros(self.r)
+        self._odo_rebase = np.ones(self.r, dtype=bool)
+        self._odo_var = config.odometer_noise_m**2 + config.odometer_count_m**2 / 12.0
         self._states = list(states)
         # The previous raw sample, so that a new bias also corrects the interval's start.
         self._g_prev = np.array([s.gyro_prev_rps for s in states], dtype=float) + self.bg
@@ -220,14 +232,23 @@ class Navigator:
         # surveyed position, E N U, m), for the service's ``face-end-fix`` event.
         self.fix_end = np.full(self.r, -1)
         self.fix_innovation_m = np.zeros((self.r, 3))
+        # The speed the odometer's scale Jacobians are taken at: the drive's over the
+        # ``_SPEED_BASE`` intervals before this one. A speed whose error is correlated with this
+        # interval's innovation makes the gain times the innovation non-zero on average, and
+        # walks the scale off (measured over a pass: the filter's own forward speed −4 %, this
+        # interval's reading −3 %, a reading smoothed over 2 s −2 %): what corrects the
+        # velocity is the odometer, so the speed error is correlated with the velocity error,
+        # and a long baseline makes the drive speed's error small (2 mm over 5 s).
         self._v_lin = np.zeros(self.r)
+        self._odo_hist = (None if odometer_m is None else
+                          np.repeat(np.asarray(odometer_m, dtype=float)[:, None],
+                                    _SPEED_BASE + 1, axis=1))
         ends = np.array([e.enu_m for e in config.face_ends], dtype=float).reshape(-1, 3)
         self._ends_enu = (
             np.broadcast_to(ends, (self.r,) + ends.shape).copy()
             if face_ends_enu_m is None
             else np.asarray(face_ends_enu_m, dtype=float).reshape(self.r, len(ends), 3)
         )
-        self._step_prev = np.zeros(self.r)
         self._window_epochs = max(1, round(config.still_window_s / self.epoch_s))
         self._fix_after = max(1, round(config.fix_after_s / self.epoch_s))
         c = self.samples_per_epoch
@@ -266,7 +287,7 @@ class Navigator:
         return list(self._states)
 
     def sigma(self) -> np.ndarray:
-        """1σ of every error state, (R, 19)."""
+        """1σ of every error state, (R, 21)."""
         return eskf.sigma(self.cov)
 
     # -- one filter interval -------------------------------------------------------------
@@ -312,6 +333,7 @@ class Navigator:
                 f"epoch: samples must be ({r}, {c}, 3), got {gyro_b.shape} and {accel_b.shape}"
             )
         self.mg *= math.exp(-self.epoch_s / self.params.gyro_bias_tau_s)  # its expectation
+        self.slip *= math.exp(-self.epoch_s / self.params.odo_slip_tau_s)
         g = gyro_b - (self.bg + self.mg)[:, None, :]
         a = accel_b - self.ba[:, None, :]
         hist = history if history is not None else strapdown.integrate_many(
@@ -334,13 +356,20 @@ class Navigator:
         c_bn, w_mean, omega_nb0 = self._body_rates(w_raw)
         f_mean = a.mean(axis=1)
         f_n = np.einsum("rij,rj->ri", c_bn, f_mean)
-        phi, qd = eskf.transition(c_bn, f_n, self.v, self.lat, self.h, self.epoch_s, self.params)
+        lever = np.asarray(cfg.lever_arm_m, dtype=float)
+        odo_row = rebase = None
+        if "odometer" in cfg.kinds and self._odo_last is not None:
+            _, h_p = aiding.body_velocity(self.v, c_bn, omega_nb0, lever)
+            odo_row = aiding.odometer_residual_rate(h_p[:, 1], self.scale + self.slip,
+                                                    self._v_lin)
+            rebase = self._odo_rebase
+        phi, qd = eskf.transition(c_bn, f_n, self.v, self.lat, self.h, self.epoch_s, self.params,
+                                  odo_row, rebase, self._odo_var)
         self.cov = eskf.propagate(self.cov, phi, qd)
         if self.recorder is not None:
-            self.recorder.prior(c_bn, f_n, self.v, self.lat, self.h)
+            self.recorder.prior(c_bn, f_n, self.v, self.lat, self.h, odo_row, rebase)
         yield
 
-        lever = np.asarray(cfg.lever_arm_m, dtype=float)
         # The contact point's forward speed at every sample of the interval (trapezoid mean).
         c_all = att.dcm_from_quat_array(hist.q.reshape(-1, 4)).reshape(r, c + 1, 3, 3)
         lever_rate = np.cross(omega_nb0, lever)[:, 1]
@@ -356,6 +385,9 @@ class Navigator:
             odo = np.asarray(odometer_m, dtype=float)
             step = odo - self._odo_last
             self._odo_last = odo
+            # The residual's nominal: the filter's forward distance less the odometer's.
+            self.odo_x = np.where(self._odo_rebase, 0.0, self.odo_x) + (
+                v_fwd_mean * self.epoch_s - step / (1.0 + self.scale + self.slip))
             self._still_epochs = np.where(step == 0.0, self._still_epochs + 1, 0)
             still = self._inertially_still(g, a, f_mean, w_mean)
             odo_trusted = self._odometer_health(step, v_fwd_mean, w_raw, still & (self._ref_n > 0))
@@ -390,27 +422,28 @@ class Navigator:
             acted |= ACT_NHC * self._apply("nhc", m.z, m.h, m.var + self._nhc_second_order(c_bn),
                                            moving)
             yield
-        if "odometer" in cfg.kinds and step is not None and moving.any():
-            c_bn, _, omega_nb = self._body_rates(w_raw)
-            v_p, h_p = aiding.body_velocity(self.v, c_bn, omega_nb, lever)
-            # The interval's mean, shifted by what the updates above did to its end.
-            v_mean = v_fwd_mean + (v_p[:, 1] - v_fwd_end)
-            m = aiding.odometer_speed(v_mean, h_p[:, 1], step / self.epoch_s, self.scale,
-                                      cfg.odometer_sd_mps, self._v_lin)
-            # An interval without counts is a stand (the ZUPT's) or a fault, never a speed.
-            acted |= ACT_ODOMETER * self._apply("odometer", m.z, m.h, m.var,
-                                                moving & self.odometer_ok & (step != 0.0))
+        if "odometer" in cfg.kinds and step is not None:
+            applied = np.zeros(r, dtype=bool)
+            if moving.any():
+                m = aiding.odometer_distance(self.odo_x, cfg.odometer_noise_m,
+                                             cfg.odometer_count_m)
+                # An interval without counts is a stand (the ZUPT's) or a fault, never a
+                # distance.
+                applied = self._apply("odometer", m.z, m.h, m.var,
+                                      moving & odo_trusted & (step != 0.0))
+                acted |= ACT_ODOMETER * applied
+            # A moving interval that did not apply the residual (no counts, gated, the
+            # odometer excluded) leaves it meaningless: it restarts next interval.
+            self._odo_rebase = moving & ~applied
             yield
         if step is not None:
             step = self._odometer_step(step, odo_trusted, w_raw, v_fwd_mean, v_fwd_end)
-            # Smoothed drive speed (time constant ``_SPEED_TAU_S``) for a later Jacobian. It
-            # takes each step one interval late: a reading's noise enters two consecutive
-            # steps (with opposite signs), so the newest step is correlated with the next
-            # innovation.
-            k = 1.0 - math.exp(-self.epoch_s / _SPEED_TAU_S)
-            self._v_lin = self._v_lin + k * (self._step_prev / self.epoch_s - self._v_lin)
-            self._step_prev = step
-            self.chainage_m = self.chainage_m + step / (1.0 + self.scale)
+            # The drive's speed over the last intervals, for the next interval's Jacobians.
+            self._odo_hist = np.roll(self._odo_hist, 1, axis=1)
+            self._odo_hist[:, 0] = self._odo_hist[:, 1] + step
+            self._v_lin = (self._odo_hist[:, 0] - self._odo_hist[:, -1]) / (
+                _SPEED_BASE * self.epoch_s)
+            self.chainage_m = self.chainage_m + step / (1.0 + self.scale + self.slip)
         if "fixes" in cfg.kinds:
             acted |= ACT_FIX * self._face_end_fix(standing)
 
@@ -464,12 +497,14 @@ class Navigator:
         w = max(2, round(cfg.odometer_slip_window_s / self.epoch_s))
         self._nu = np.zeros((r, w))  # the latest normalised innovations of an admitted odometer
         self._nu_n = np.zeros(r, dtype=int)
+        self.odometer_slip_stat = np.zeros(r)  # this interval's slip statistics, the larger
         self._s_hist = np.zeros((r, w))  # the scale estimate and its variance, same window
         self._s_var_hist = np.zeros((r, w))
         self._bad_n = np.zeros(r, dtype=int)  # consecutive gated innovations
         self._bad_reason = np.zeros(r, dtype=int)  # what the first of them looked like
         self._clean_n = np.zeros(r, dtype=int)  # probation: clean intervals with counts
         self._scale_var0 = self.cov[:, eskf.SCALE, eskf.SCALE].copy()
+        self._slip_var0 = self.cov[:, eskf.SLIP, eskf.SLIP].copy()
 
     def _odometer_health(
         self, step: np.ndarray, v_fwd_mean: np.ndarray, w_raw: np.ndarray, held: np.ndarray
@@ -481,28 +516,32 @@ class Navigator:
 
         The statistic is the speed innovation's NIS ``ν² = z²/(H P Hᵀ + R)`` (χ²(1) for a
         good odometer); for an interval without counts R is the resolution's,
-        ``(odometer_count_m / interval)² / 3``. An admitted odometer is excluded when (a) ``odometer_fault_s`` of
-        consecutive intervals fail the update's own gate (probability ``gate_prob`` each):
-        no counts while the filter's speed is far from zero (stuck or dead: this also keeps
-        such an interval from counting as a stand, so no ZUPT), counts while the machine
-        stands, or a sustained bias; (b) one NIS beyond the χ²(1) quantile of
-        ``odometer_jump_prob`` with counts (a jump); (c) the mean of the last
-        ``odometer_slip_window_s`` of normalised innovations beyond its χ²(1) quantile of
-        ``odometer_slip_prob``, ``(Σν)²/W``, or the scale estimate running away: its change
-        over that window beyond the same quantile of what the scale's random walk and the two
-        estimates' variances allow, ``Δŝ² / (q_s W + σ²_now + σ²_then)`` (conservative: the
-        two estimates are positively correlated) — a slip the gate lets through. An excluded
+        ``(odometer_count_m / interval)² / 3``. An admitted odometer is excluded when (a)
+        ``odometer_fault_s`` of consecutive intervals fail the update's own gate (probability
+        ``gate_prob`` each): no counts while the filter's speed is far from zero (stuck or
+        dead: this also keeps such an interval from counting as a stand, so no ZUPT), counts
+        while the machine stands, or a sustained bias; (b) one NIS beyond the χ²(1) quantile
+        of ``odometer_jump_prob`` with counts (a jump); (c) a slip far beyond the slip
+        state's prior, any of three statistics beyond the χ²(1) quantile of
+        ``odometer_slip_prob``: the mean of the last ``odometer_slip_window_s`` of the
+        distance residual's normalised innovations ``(Σν)²/W`` (white for a good odometer:
+        each is taken before any of its interval's updates); the slip estimate against its
+        own spread, ``m̂_s² / (σ_s² − P_mm)`` (a Gauss–Markov estimate's variance is the
+        prior's less the error's); the scale estimate's change over the window against what
+        its random walk and the two estimates' variances allow, ``Δŝ² / (q_s W + σ²_now +
+        σ²_then)`` (conservative: the two estimates are positively correlated). An excluded
         odometer is still tested, never applied: ``odometer_probation_s`` of clean intervals
         with counts (a stand says nothing of a stuck encoder) readmit it, with its scale's
-        variance restored to the start's (a slip may have pulled the estimate). (No mean
-        test there: unapplied innovations share the state's error and are not white.)
+        and slip's variances restored to the start's (a slip may have pulled the estimates)
+        and its residual re-referenced. (No mean test there: unapplied innovations share the
+        state's error and are not white.)
         """
         cfg = self.config
         c_bn, _, omega_nb = self._body_rates(w_raw)
         lever = np.asarray(cfg.lever_arm_m, dtype=float)
         _, h_p = aiding.body_velocity(self.v, c_bn, omega_nb, lever)
-        m = aiding.odometer_speed(v_fwd_mean, h_p[:, 1], step / self.epoch_s, self.scale,
-                                  cfg.odometer_sd_mps, self._v_lin)
+        m = aiding.odometer_speed(v_fwd_mean, h_p[:, 1], step / self.epoch_s,
+                                  self.scale + self.slip, cfg.odometer_sd_mps, self._v_lin)
         h = m.h[:, 0]
         counts = step != 0.0
         var = np.where(counts, m.var[0], (cfg.odometer_count_m / self.epoch_s) ** 2 / 3.0)
@@ -518,18 +557,27 @@ class Navigator:
         self._bad_reason = np.where(first | (bad & (kind == _NO_COUNTS)), kind, self._bad_reason)
         self._bad_n = np.where(bad, self._bad_n + 1, 0)
 
-        # The slip window: the admitted odometer's innovations while it counts.
+        # The slip window: the admitted odometer's distance innovations while it counts.
         add = ok & counts
-        self._nu = np.where(add[:, None], np.roll(self._nu, 1, axis=1), self._nu)
-        self._nu[add, 0] = nu[add]
-        self._nu_n = np.where(add, self._nu_n + 1, self._nu_n)
         w = self._nu.shape[1]
-        slip = add & (self._nu_n >= w) & (self._nu.sum(1) ** 2 / w > self._slip_threshold)
+        slip = np.zeros(self.r, dtype=bool)
         if "odometer" in cfg.kinds:
+            nu_d = self.odo_x / np.sqrt(self.cov[:, eskf.ODO, eskf.ODO] + self._odo_var)
+            self._nu = np.where(add[:, None], np.roll(self._nu, 1, axis=1), self._nu)
+            self._nu[add, 0] = nu_d[add]
+            self._nu_n = np.where(add, self._nu_n + 1, self._nu_n)
+            n_w = np.minimum(self._nu_n, w)
+            t_mean = np.where(n_w > 0, self._nu.sum(1) ** 2 / np.maximum(n_w, 1), 0.0)
+            m_var = self.cov[:, eskf.SLIP, eskf.SLIP]
+            spread = np.maximum(self.params.odo_slip_sigma**2 - m_var, 1e-3 * m_var + 1e-12)
+            t_slip = self.slip**2 / spread
+            self.odometer_slip_stat = np.maximum(t_mean, t_slip)
+            slip = add & (self.odometer_slip_stat > self._slip_threshold)
             s_var = self.cov[:, eskf.SCALE, eskf.SCALE]
             ds2 = (self.scale - self._s_hist[:, -1]) ** 2
             allow = self.params.odo_scale_rw**2 * w * self.epoch_s + s_var + self._s_var_hist[:, -1]
             slip |= add & (self._nu_n >= w) & (ds2 > self._slip_threshold * allow)
+            bad |= add & (nu_d**2 > self._gate1)
             self._s_hist = np.where(add[:, None], np.roll(self._s_hist, 1, axis=1), self._s_hist)
             self._s_var_hist = np.where(add[:, None], np.roll(self._s_var_hist, 1, axis=1),
                                         self._s_var_hist)
@@ -556,10 +604,10 @@ class Navigator:
         self.odometer_ok = (ok & ~out) | back
         if back.any():
             self._nu_n = np.where(back, 0, self._nu_n)
+            self._nu = np.where(back[:, None], 0.0, self._nu)
             self._bad_n = np.where(back, 0, self._bad_n)
-            add_var = np.where(back, np.maximum(self._scale_var0 - self.cov[:, eskf.SCALE,
-                                                                            eskf.SCALE], 0.0), 0.0)
-            self.cov[:, eskf.SCALE, eskf.SCALE] += add_var
+            for i, v0 in ((eskf.SCALE, self._scale_var0), (eskf.SLIP, self._slip_var0)):
+                self.cov[:, i, i] += np.where(back, np.maximum(v0 - self.cov[:, i, i], 0.0), 0.0)
         return self.odometer_ok & ~bad
 
     def _nhc_second_order(self, c_bn: np.ndarray) -> np.ndarray:
@@ -587,7 +635,7 @@ class Navigator:
         v_p, _ = aiding.body_velocity(self.v, c_bn, omega_nb,
                                       np.asarray(self.config.lever_arm_m, dtype=float))
         v_mean = v_fwd_mean + (v_p[:, 1] - v_fwd_end)
-        return np.where(trusted, step, v_mean * self.epoch_s * (1.0 + self.scale))
+        return np.where(trusted, step, v_mean * self.epoch_s * (1.0 + self.scale + self.slip))
 
     def _face_end_fix(self, standing: np.ndarray) -> np.ndarray:
         cfg = self.config
@@ -672,7 +720,7 @@ class Start:
     state: strapdown.NavState
     gyro_bias: np.ndarray  # (3,) rad/s, body
     accel_bias: np.ndarray  # (3,) m/s², body
-    cov: np.ndarray  # (19, 19)
+    cov: np.ndarray  # (21, 21)
 
 
 def align_start(
@@ -751,4 +799,6 @@ def align_start(
     cov[eskf.BG, eskf.BA] = b @ cov[eskf.ATT, eskf.BA]
     cov[eskf.BA, eskf.BG] = cov[eskf.BG, eskf.BA].T
     cov[eskf.SCALE, eskf.SCALE] = odo_scale_sd**2
+    cov[eskf.SLIP, eskf.SLIP] = params.odo_slip_sigma**2
+    # ξ (the odometer residual) starts with the first interval (``Navigator._odo_rebase``).
     return Start(state, bg, ba, cov)

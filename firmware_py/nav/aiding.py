@@ -26,7 +26,7 @@ AIDING_KINDS = ("zupt", "nhc", "odometer", "fixes")
 @dataclass(frozen=True)
 class Measurement:
     z: np.ndarray  # (R, m)
-    h: np.ndarray  # (R, m, 16)
+    h: np.ndarray  # (R, m, N_STATES)
     var: np.ndarray  # (m,) or (R, m)
 
 
@@ -64,7 +64,7 @@ def zero_rate(
 def body_velocity(
     v_enu: np.ndarray, c_bn: np.ndarray, omega_nb_b: np.ndarray, lever_m: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Velocity of the point at ``lever_m`` (body axes) in body axes, and its Jacobian (R,3,19).
+    """Velocity of the point at ``lever_m`` (body axes) in body axes, and its Jacobian (R,3,N).
 
     ``v_p = Ĉᵀ v̂ + ω̂_nb × l``; ``δv_p = Ĉᵀ δv + Ĉᵀ[v̂×] ε + [l×] δb_g`` (a gyro bias error
     −δb_g in ω̂ moves ``ω × l`` by ``l × δb_g``).
@@ -97,22 +97,48 @@ def odometer_speed(
     sd_mps: float,
     v_lin: np.ndarray,
 ) -> Measurement:
-    """Odometer: the drive reads ``(1 + s)`` × the contact point's forward (body y) speed.
+    """The odometer's speed: the drive reads ``(1 + s + m_s)`` × the contact point's forward
+    (body y) speed. The navigator tests the odometer's health with it (its update is the
+    distance's, ``odometer_distance``).
 
     ``v_fwd_mean`` (R,) is the predicted mean forward speed over the interval, ``h_fwd``
-    (R,19) its Jacobian (from ``body_velocity``), ``odo_speed`` (R,) the drive's distance
-    increment over the interval divided by its length, ``scale`` (R,) the nominal ŝ.
-    ``z = v̂ − v_odo/(1+ŝ)``; since ``v_odo/(1+ŝ) ≈ v − v δs/(1+ŝ)``, ``∂z/∂δs = v/(1+ŝ)``,
-    evaluated at ``v_lin`` (R,), a speed whose error is independent of this interval's
-    innovation (a smoothed speed of earlier intervals). Evaluated at this interval's measured
-    or predicted speed, the Jacobian would share the innovation's error: the gain times the
-    innovation then has a mean of σ² / v and walks the scale estimate off (measured: −3 % over
-    a pass from white accelerometer noise alone).
+    (R,N) its Jacobian (from ``body_velocity``), ``odo_speed`` (R,) the drive's distance
+    increment over the interval divided by its length, ``scale`` (R,) the nominal ŝ + m̂_s.
+    ``z = v̂ − v_odo/(1+ŝ)``; since ``v_odo/(1+ŝ) ≈ v − v δs/(1+ŝ)``, ``∂z/∂δs = v/(1+ŝ)``
+    (the same for the slip), evaluated at ``v_lin`` (R,), a speed whose error is independent
+    of this interval's innovation (a smoothed speed of earlier intervals). Evaluated at this
+    interval's measured or predicted speed, the Jacobian would share the innovation's error:
+    the gain times the innovation then has a mean of σ² / v and walks the scale estimate off
+    (measured: −3 % over a pass from white accelerometer noise alone).
     """
     corr = odo_speed / (1.0 + scale)
-    h = h_fwd[:, None, :].copy()
-    h[:, 0, eskf.SCALE] = v_lin / (1.0 + scale)
+    h = odometer_residual_rate(h_fwd, scale, v_lin)[:, None, :]
     return Measurement((v_fwd_mean - corr)[:, None], h, np.full(1, sd_mps**2))
+
+
+def odometer_residual_rate(h_fwd: np.ndarray, scale: np.ndarray, v_lin: np.ndarray) -> np.ndarray:
+    """The row of F of the odometer residual ξ (``eskf``), (R,N): its rate
+    ``ξ̇ = v̂_fwd − v_odo/(1+ŝ+m̂_s)`` linearised, ``δv_fwd + v (δs + δm_s)/(1+ŝ+m̂_s)``.
+
+    ``h_fwd`` (R,N) the forward row of ``body_velocity``'s Jacobian, ``scale`` (R,) the nominal
+    ŝ + m̂_s, ``v_lin`` (R,) the speed the scale's columns are taken at (``odometer_speed``).
+    """
+    row = h_fwd.copy()
+    row[:, eskf.SCALE] = v_lin / (1.0 + scale)
+    row[:, eskf.SLIP] = row[:, eskf.SCALE]
+    return row
+
+
+def odometer_distance(residual_m: np.ndarray, noise_m: float, count_m: float) -> Measurement:
+    """The odometer's distance: the residual ``x̂ = ∫ v̂_fwd dt − Σ Δd_odo/(1+ŝ+m̂_s)`` since
+    its last re-reference (the navigator's nominal, R,) is measured to be zero: ``z = x̂``,
+    ``H = e_ξ``. Its noise is the reading's *position* error, the rack's pitch and backlash
+    (``noise_m``, bounded along the travel) and the count's rounding (``count_m²/12``), not a
+    differenced speed's (Groves 2013 §16.2.1; Shin 2005 §4.2)."""
+    h = _blank(len(residual_m), 1)
+    h[:, 0, eskf.ODO] = 1.0
+    return Measurement(residual_m[:, None].copy(), h,
+                       np.full(1, noise_m**2 + count_m**2 / 12.0))
 
 
 def position_fix(d_enu: np.ndarray, fix_enu: np.ndarray, sd_m: np.ndarray | float) -> Measurement:

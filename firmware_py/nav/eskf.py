@@ -4,7 +4,7 @@ The strapdown (``nav.strapdown``) carries the nominal state; this filter carries
 of its errors and, after each update, feeds the estimated errors back into the nominal state, so
 the error state is zero between updates (a closed-loop, "feedback" error-state filter).
 
-Error state (``N_STATES`` = 19), each *estimate minus truth*, ENU navigation frame:
+Error state (``N_STATES`` = 21), each *estimate minus truth*, ENU navigation frame:
 
 ====== ========= ===================================================================
 index  symbol    meaning
@@ -16,7 +16,11 @@ index  symbol    meaning
 9–11   δb_g      fused gyro bias error, constant part, body axes (rad/s)
 12–14  δm_g      fused gyro bias error, in-run (Gauss–Markov) part, body axes (rad/s)
 15–17  δb_a      fused accelerometer bias error, body axes (m/s²)
-18     δs        odometer scale-factor error (fraction)
+18     δs        odometer scale-factor error, constant part (fraction)
+19     δm_s      odometer slip error, first-order Gauss–Markov part (fraction)
+20     ξ         odometer distance residual error (m): the filter's integrated forward
+                 distance of the contact point less the odometer's, scale-corrected, since
+                 the residual's last re-reference (``nav.aided``)
 ====== ========= ===================================================================
 
 Error dynamics (Groves, *Principles of GNSS, Inertial and Multisensor Integrated Navigation
@@ -30,7 +34,14 @@ Systems*, 2nd ed. 2013, §14.2.4, local-navigation-frame form, with his ``δψ``
   sensor really has; one decaying state would forget the constant part and "observe" heading
   that is not observable; accelerometer bias: a random constant plus a random walk, because
   its horizontal turn-on part is never observed (it hides in the levelled tilt) and must not
-  be modelled as decaying; odometer scale: a random walk (wear, changing slip).
+  be modelled as decaying; odometer scale: a random constant plus a slow random walk (wear),
+  and beside it the slip under cutting load, a first-order Gauss–Markov ``ṁ_s = −m_s/τ_s + w``
+  of its own (``q = 2σ_s²/τ_s``);
+* ``ξ̇ = δv_fwd + v (δs + δm_s)/(1 + ŝ + m̂_s)``: the residual of the distance the odometer
+  reads, with ``δv_fwd`` the contact point's forward-velocity error (the forward row of
+  ``aiding.body_velocity``'s Jacobian) and v its speed; the row is the caller's (``odo_row``),
+  zero process noise (Groves §16.2.1; Shin 2005 §4.2: the odometer's distance, not its
+  differenced speed, so a bounded rack error stays bounded).
 
 Discretised over one filter interval Δt with ``Φ = I + FΔt + (FΔt)²/2`` and ``Q_d = ½(Φ Q Φᵀ +
 Q)Δt`` (Groves §3.2.3–3.2.4). Isotropic white noise makes ``Ĉ Q Ĉᵀ = Q``.
@@ -55,7 +66,7 @@ from firmware_py.integrity.stats import chi2_isf
 from firmware_py.nav import earth
 from firmware_py.nav.errors import NavInputError
 
-N_STATES = 19
+N_STATES = 21
 POS = slice(0, 3)
 VEL = slice(3, 6)
 ATT = slice(6, 9)
@@ -63,8 +74,16 @@ BG = slice(9, 12)
 BGM = slice(12, 15)
 BA = slice(15, 18)
 SCALE = 18
+SLIP = 19
+ODO = 20
 
 _EYE = np.eye(N_STATES)
+
+# The odometer's process figures, one default for the simulator, ``navigate`` and the
+# service: the scale's wear is slow (0.06 % an hour), the slip is its own state.
+ODO_SCALE_RW = 1e-5
+ODO_SLIP_SIGMA = 0.005
+ODO_SLIP_TAU_S = 60.0
 
 
 @dataclass(frozen=True)
@@ -79,17 +98,23 @@ class FilterParams:
     gyro_bias_sigma: float  # rad/s, Gauss–Markov σ of the in-run bias
     gyro_bias_tau_s: float
     accel_bias_rw: float  # m/s²/√s: random constant plus a random walk (see below)
-    odo_scale_rw: float = 1e-5  # scale random walk, 1/√s
+    odo_scale_rw: float = ODO_SCALE_RW  # scale random walk (wear), 1/√s
     gate_prob: float = 1e-4  # probability that a good measurement is rejected
+    # The slip under cutting load: a Gauss–Markov process (the simulator's ``default``
+    # odometer: 0.5 % wandering over a minute).
+    odo_slip_sigma: float = ODO_SLIP_SIGMA  # fraction
+    odo_slip_tau_s: float = ODO_SLIP_TAU_S
 
     def __post_init__(self) -> None:
         for name in ("gyro_noise", "accel_noise", "gyro_bias_sigma", "accel_bias_rw",
-                     "odo_scale_rw"):
+                     "odo_scale_rw", "odo_slip_sigma"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0):
                 raise NavInputError(f"filter {name}: {v!r}, must be finite and ≥ 0")
-        if not self.gyro_bias_tau_s > 0.0:
-            raise NavInputError(f"filter gyro_bias_tau_s: {self.gyro_bias_tau_s!r} s, must be > 0")
+        for name in ("gyro_bias_tau_s", "odo_slip_tau_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0.0):
+                raise NavInputError(f"filter {name}: {v!r} s, must be > 0")
         if not 0.0 < self.gate_prob < 1.0:
             raise NavInputError(f"filter gate_prob: {self.gate_prob!r}, must be in (0, 1)")
 
@@ -120,11 +145,17 @@ def transition(
     h_m: np.ndarray,
     dt_s: float,
     p: FilterParams,
+    odo_row: np.ndarray | None = None,
+    odo_rebase: np.ndarray | None = None,
+    odo_rebase_var: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(Φ, Q_d), each (R, 19, 19), for one interval of ``dt_s`` from the nominal state.
+    """(Φ, Q_d), each (R, 21, 21), for one interval of ``dt_s`` from the nominal state.
 
     ``c_bn`` (R,3,3) ``Ĉ_b^n``; ``f_n`` (R,3) specific force in nav axes; ``v_enu`` (R,3);
-    ``lat_rad``, ``h_m`` (R,).
+    ``lat_rad``, ``h_m`` (R,). ``odo_row`` (R,21): the row of F of the odometer residual ξ
+    (module doc; None: ξ constant). ``odo_rebase`` (R,) bool: the residual restarts this
+    interval (its reference is the interval's start): ξ forgets its value, ``Φ_ξξ = 0``, and
+    starts with the reading's noise, ``odo_rebase_var``.
     """
     r = c_bn.shape[0]
     sl, cl = np.sin(lat_rad), np.cos(lat_rad)
@@ -151,6 +182,9 @@ def transition(
     f[:, ATT, BG] = -c_bn
     f[:, ATT, BGM] = -c_bn
     f[:, BGM, BGM] = -np.eye(3) / p.gyro_bias_tau_s
+    f[:, SLIP, SLIP] = -1.0 / p.odo_slip_tau_s
+    if odo_row is not None:
+        f[:, ODO, :] = odo_row
 
     fdt = f * dt_s
     phi = _EYE + fdt + 0.5 * (fdt @ fdt)
@@ -160,20 +194,26 @@ def transition(
     q[BGM] = 2.0 * p.gyro_bias_sigma**2 / p.gyro_bias_tau_s
     q[BA] = p.accel_bias_rw**2
     q[SCALE] = p.odo_scale_rw**2
+    q[SLIP] = 2.0 * p.odo_slip_sigma**2 / p.odo_slip_tau_s
     qm = np.diag(q)
     qd = 0.5 * (phi * q[None, None, :] @ phi.transpose(0, 2, 1) + qm) * dt_s
+    if odo_rebase is not None and odo_rebase.any():
+        # ξ_new = (its increment over the interval) + the new reference's noise; nothing else
+        # depends on ξ, so zeroing Φ_ξξ is the whole of it.
+        phi[odo_rebase, ODO, ODO] = 0.0
+        qd[odo_rebase, ODO, ODO] += odo_rebase_var
     return phi, qd
 
 
 def propagate(cov: np.ndarray, phi: np.ndarray, qd: np.ndarray) -> np.ndarray:
-    """P ← Φ P Φᵀ + Q_d, symmetrised; all (R, 19, 19)."""
+    """P ← Φ P Φᵀ + Q_d, symmetrised; all (R, 21, 21)."""
     out = phi @ cov @ phi.transpose(0, 2, 1) + qd
     return 0.5 * (out + out.transpose(0, 2, 1))
 
 
 @dataclass(frozen=True)
 class Update:
-    """Outcome of one batched update: ``dx`` (R,19) to feed back, the new covariance, the
+    """Outcome of one batched update: ``dx`` (R,21) to feed back, the new covariance, the
     normalised innovation squared (R,), which runs applied it and which the gate rejected."""
 
     dx: np.ndarray
@@ -194,19 +234,19 @@ def update(
     """Joseph-form update with a χ² innovation gate, batched over runs.
 
     ``z`` (R,m) innovations (measured prediction minus measurement, so that ``z = H δx + n``),
-    ``h`` (R,m,19), ``var`` (R,m) or (m,) measurement variances (independent components),
+    ``h`` (R,m,21), ``var`` (R,m) or (m,) measurement variances (independent components),
     ``active`` (R,) bool: runs where this measurement exists this interval.
     """
     rr, m = z.shape
     var = np.broadcast_to(np.asarray(var, dtype=float), (rr, m))
-    ph = cov @ h.transpose(0, 2, 1)  # (R,19,m)
+    ph = cov @ h.transpose(0, 2, 1)  # (R,21,m)
     s = h @ ph + var[:, :, None] * np.eye(m)
     s_inv = np.linalg.inv(s)
     nis = np.einsum("ri,rij,rj->r", z, s_inv, z)
     gate = gate_threshold(gate_prob, m)
     ok = active & (nis <= gate)
     gated = active & ~ok
-    k = ph @ s_inv  # (R,19,m)
+    k = ph @ s_inv  # (R,21,m)
     dx = np.einsum("rij,rj->ri", k, z)
     ikh = _EYE - k @ h
     new = ikh @ cov @ ikh.transpose(0, 2, 1) + (k * var[:, None, :]) @ k.transpose(0, 2, 1)
@@ -222,5 +262,5 @@ def update(
 
 
 def sigma(cov: np.ndarray) -> np.ndarray:
-    """1σ of every state, (R,19)."""
+    """1σ of every state, (R,21)."""
     return np.sqrt(np.maximum(np.diagonal(cov, axis1=1, axis2=2), 0.0))

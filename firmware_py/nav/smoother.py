@@ -5,14 +5,16 @@ feeding the estimate into the nominal state, so the smoother works on the errors
 *forward nominal state after feedback*, x⁺_k, in the filter's convention (estimate minus
 truth, ``nav.eskf``). Per filter interval k the ``Recorder`` keeps
 
-* the inputs of ``eskf.transition`` (the propagated nominal: Ĉ, fⁿ, v, latitude, height), from
-  which Φ_k and Q_k are computed again here, exactly as the filter did;
+* the inputs of ``eskf.transition`` (the propagated nominal: Ĉ, fⁿ, v, latitude, height, the
+  odometer residual's row of F and whether it restarted), from which Φ_k and Q_k are computed
+  again here, exactly as the filter did;
 * the posterior covariance P⁺_k after all of the interval's updates (upper triangle);
 * the interval's feedback Δ_k, the sum of the corrections its sequential updates fed back.
   With feedback between them, sequential updates equal one combined update whose estimate is
   Δ_k (each later update is predicted from the state the earlier ones corrected), so
   x⁺_k = x⁻_k corrected by Δ_k, and the error of x⁻_k is that of x⁺_k plus Δ_k;
-* x⁺_k itself (position, velocity, attitude, biases, odometer scale, chainage).
+* x⁺_k itself (position, velocity, attitude, biases, odometer scale, slip and residual,
+  chainage).
 
 Backward, from the last interval (where the smoothed estimate is the forward one, δx_s = 0):
 
@@ -39,16 +41,16 @@ N = eskf.N_STATES
 _TRIU = np.triu_indices(N)
 # The nominal state's arrays, in the order stored, and their widths.
 NOMINAL = (("q", 4), ("v", 3), ("d", 3), ("lat", 1), ("lon", 1), ("h", 1), ("bg", 3),
-           ("mg", 3), ("ba", 3), ("scale", 1), ("chainage_m", 1))
+           ("mg", 3), ("ba", 3), ("scale", 1), ("slip", 1), ("odo_x", 1), ("chainage_m", 1))
 
 
 def pack_sym(cov: np.ndarray) -> np.ndarray:
-    """(..., 19, 19) symmetric → (..., 190), its upper triangle."""
+    """(..., N, N) symmetric → (..., N(N+1)/2), its upper triangle."""
     return cov[..., _TRIU[0], _TRIU[1]]
 
 
 def unpack_sym(packed: np.ndarray) -> np.ndarray:
-    """(..., 190) → (..., 19, 19), the inverse of ``pack_sym``."""
+    """(..., N(N+1)/2) → (..., N, N), the inverse of ``pack_sym``."""
     out = np.empty(packed.shape[:-1] + (N, N))
     out[..., _TRIU[0], _TRIU[1]] = packed
     out[..., _TRIU[1], _TRIU[0]] = packed
@@ -59,14 +61,15 @@ class Recorder:
     """What the smoother needs of each filter interval of a ``Navigator`` (module doc).
 
     Set ``navigator.recorder = Recorder(navigator)`` before the first interval; the navigator
-    then calls ``prior``, ``feedback`` and ``posterior`` every interval. About 2 kB (253
-    numbers) per run and interval (a 62-minute pass at 2 Hz: 15 MB per run).
+    then calls ``prior``, ``feedback`` and ``posterior`` every interval. About 2.7 kB (334
+    numbers) per run and interval (a 62-minute pass at 2 Hz: 20 MB per run).
     """
 
     def __init__(self, nav: aided.Navigator) -> None:
         self.r = nav.r
         self.params = nav.params
         self.epoch_s = nav.epoch_s
+        self.odo_var = nav._odo_var
         self.t_s: list[float] = []
         self._trans: list[np.ndarray] = []
         self._cov: list[np.ndarray] = []
@@ -75,10 +78,14 @@ class Recorder:
         self._dx_now = np.zeros((self.r, N))
 
     def prior(self, c_bn: np.ndarray, f_n: np.ndarray, v: np.ndarray, lat: np.ndarray,
-              h: np.ndarray) -> None:
+              h: np.ndarray, odo_row: np.ndarray | None = None,
+              odo_rebase: np.ndarray | None = None) -> None:
         """The interval's ``eskf.transition`` inputs; starts the interval's feedback sum."""
+        row = np.zeros((self.r, N)) if odo_row is None else odo_row
+        reb = np.zeros(self.r) if odo_rebase is None else odo_rebase.astype(float)
         self._trans.append(np.concatenate(
-            (c_bn.reshape(self.r, 9), f_n, v, lat[:, None], h[:, None]), axis=1))
+            (c_bn.reshape(self.r, 9), f_n, v, lat[:, None], h[:, None], row, reb[:, None]),
+            axis=1))
         self._dx_now = np.zeros((self.r, N))
 
     def feedback(self, dx: np.ndarray) -> None:
@@ -97,10 +104,11 @@ class Recorder:
         return len(self._cov)
 
     def transition(self, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """(Φ_k, Q_k), (R,19,19) each, as the filter computed them for interval k."""
+        """(Φ_k, Q_k), (R,N,N) each, as the filter computed them for interval k."""
         x = self._trans[k]
         return eskf.transition(x[:, 0:9].reshape(self.r, 3, 3), x[:, 9:12], x[:, 12:15],
-                               x[:, 15], x[:, 16], self.epoch_s, self.params)
+                               x[:, 15], x[:, 16], self.epoch_s, self.params,
+                               x[:, 17:17 + N], x[:, 17 + N] > 0.5, self.odo_var)
 
     def posterior_cov(self, k: int) -> np.ndarray:
         return unpack_sym(self._cov[k])
@@ -110,7 +118,7 @@ class Recorder:
 
     def nominal(self) -> dict[str, np.ndarray]:
         """The forward nominal states after feedback: name → (R, E[, width])."""
-        allnom = np.stack(self._nom, axis=1)  # (R, E, 27)
+        allnom = np.stack(self._nom, axis=1)  # (R, E, 29)
         out, i = {}, 0
         for k, w in NOMINAL:
             out[k] = allnom[..., i] if w == 1 else allnom[..., i:i + w]
@@ -122,8 +130,8 @@ class Recorder:
 class Smoothed:
     """The smoothed solution at every recorded interval end: ``t_s`` (E,); per run (R, E, …)
     the nominal arrays of ``NOMINAL`` (smoothed; ``chainage_m`` is the forward odometer's),
-    ``correction`` δx_s (the forward state's smoothed error, 19), ``sigma`` the smoothed 1σ of
-    every error state (19) and ``cov_pos`` the smoothed position covariance (3×3)."""
+    ``correction`` δx_s (the forward state's smoothed error, N), ``sigma`` the smoothed 1σ of
+    every error state (N) and ``cov_pos`` the smoothed position covariance (3×3)."""
 
     t_s: np.ndarray
     state: dict[str, np.ndarray]

@@ -163,8 +163,8 @@ def run(
     own) and the calibration is applied to their samples before fusion, as the service
     applies its ``[calibration] file``.
     ``smooth``: also the backward RTS smoother's solution (``nav.smoother.smooth``).
-    ``odo_scale_rw``: the filter's odometer-scale random walk (1/√s) instead of the one the
-    odometer model's slip starts with.
+    ``odo_scale_rw``: the filter's odometer-scale random walk (1/√s) instead of the one
+    default (``eskf.ODO_SCALE_RW``).
     """
     if runs < 1:
         raise AidedSimError(f"runs must be ≥ 1, got {runs}")
@@ -231,17 +231,19 @@ def _solve(job: _Job) -> tuple:
     scale_sd = job.odo_scale_sd
     if scale_sd is None:
         scale_sd = max(abs(odo_model.scale_error), 1e-3)
-    # Slip while cutting wanders the scale: a Gauss–Markov of σ, τ starts as σ√(2/τ) per √s.
-    scale_rw = max(odo_model.slip_sd * math.sqrt(2.0 / odo_model.slip_tau_s), 1e-5)
-    if job.odo_scale_rw is not None:
-        scale_rw = job.odo_scale_rw
-    p = dataclasses.replace(filter_params(model, n_units, rate_hz), odo_scale_rw=scale_rw)
+    # The slip while cutting is the filter's Gauss–Markov slip state, with the model's σ and τ;
+    # the scale's wear its one default random walk (``eskf.ODO_SCALE_RW``).
+    p = dataclasses.replace(
+        filter_params(model, n_units, rate_hz),
+        odo_slip_sigma=odo_model.slip_sd, odo_slip_tau_s=odo_model.slip_tau_s,
+        **({} if job.odo_scale_rw is None else {"odo_scale_rw": job.odo_scale_rw}))
     kinds = job.kinds
     cfg = aided.AidingConfig(
         kinds=kinds,
         nhc_sd_mps=job.nhc_sd_mps,
         zupt_sd_mps=ZUPT_SD_MPS,
         odometer_sd_mps=max(odo_sd, 1e-4),
+        odometer_noise_m=max(odo_model.noise_sd, 1e-4),
         lever_arm_m=tuple(float(x) for x in odo_model.lever_arm_m),
         odometer_count_m=odo_model.m_per_count,
         face_ends=_face_ends(truth, job.fix_sd_m) if "fixes" in kinds else (),

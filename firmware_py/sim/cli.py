@@ -121,8 +121,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--scale-rw",
         type=float,
         metavar="PER_SQRT_S",
-        help="with --aiding: the filter's odometer-scale random walk, 1/√s (default: the one "
-        "the odometer model's slip starts with, σ√(2/τ))",
+        help="with --aiding: the filter's odometer-scale random walk (wear), 1/√s (default "
+        "1e-5, the filter's; the slip while cutting is a state of its own)",
     )
     parser.add_argument("--list", action="store_true", help="list scenarios and error presets")
     # --scenario and --errors are required unless --list, which argparse cannot say: rewrite

@@ -80,6 +80,36 @@ def test_odometer_jacobian_includes_the_scale(truth: dict) -> None:
         assert m.z[0, 0] == pytest.approx(m.h[0, 0] @ dx, rel=0.01)
 
 
+def test_odometer_residual_rate_jacobian(truth: dict) -> None:
+    # The residual's rate ξ̇ = v̂_fwd − v_odo/(1+ŝ+m̂_s), the drive reading (1+s+m_s)× the true
+    # forward speed of the contact point: its change for an error dx against the row of F.
+    rng = np.random.default_rng(6)
+    lever = np.array([-0.5, 2.0, -0.8])
+    s_true, m_true = 0.01, 0.004
+    v_true = truth["c"].T @ truth["v"] + np.cross(truth["w"], lever)
+    v_odo = (1.0 + s_true + m_true) * v_true[1]
+    _, h = aiding.body_velocity(truth["v"][None], truth["c"][None], truth["w"][None], lever)
+    for _ in range(5):
+        dx = _random_dx(rng)
+        dx[eskf.SCALE] = 1e-3 * rng.standard_normal()
+        dx[eskf.SLIP] = 1e-3 * rng.standard_normal()
+        s_hat, m_hat = s_true + dx[eskf.SCALE], m_true + dx[eskf.SLIP]
+        row = aiding.odometer_residual_rate(h[:, 1], np.array([s_hat + m_hat]),
+                                            np.array([v_true[1]]))
+        c_hat, v_hat, w_hat = _perturbed(truth, dx)
+        rate = (c_hat.T @ v_hat + np.cross(w_hat, lever))[1] - v_odo / (1.0 + s_hat + m_hat)
+        rate0 = v_true[1] - v_odo / (1.0 + s_true + m_true)
+        assert rate - rate0 == pytest.approx(row[0] @ dx, rel=2e-3, abs=1e-12)
+
+
+def test_odometer_distance_measures_the_residual_with_the_reading_position_noise() -> None:
+    m = aiding.odometer_distance(np.array([0.003, -0.001]), 0.002, 0.001)
+    assert m.z[:, 0] == pytest.approx([0.003, -0.001])
+    assert m.h[:, 0, eskf.ODO] == pytest.approx([1.0, 1.0])
+    assert np.count_nonzero(m.h) == 2
+    assert m.var[0] == pytest.approx(0.002**2 + 0.001**2 / 12.0)
+
+
 def test_nhc_is_zero_for_motion_along_the_body_forward_axis() -> None:
     c = np.asarray(att.dcm_from_quat(att.quat_from_angles(1.1, 0.02, 0.01)))
     v = c @ np.array([0.0, 0.15, 0.0])

@@ -113,7 +113,65 @@ def test_process_noise_integrates_to_a_random_walk() -> None:
 
 
 @pytest.mark.parametrize("field,value", [("gyro_noise", -1.0), ("gyro_bias_tau_s", 0.0),
-                                         ("gate_prob", 1.5), ("accel_noise", math.nan)])
+                                         ("gate_prob", 1.5), ("accel_noise", math.nan),
+                                         ("odo_slip_tau_s", 0.0), ("odo_slip_sigma", -0.1)])
 def test_bad_parameters_name_the_field(field: str, value: float) -> None:
     with pytest.raises(NavInputError, match=field):
         _params(**{field: value})
+
+
+def test_odometer_residual_grows_as_scale_times_distance() -> None:
+    # A constant scale error δs at a constant forward speed v: the residual of the distance
+    # the odometer reads grows as ξ(t) = δs v t / (1 + ŝ), and its variance as (v t σ_s)²/(1+ŝ)²
+    # (the slip the same, decaying with its τ), whatever the interval.
+    from firmware_py.nav import aiding
+
+    v, s_hat, ds, dm, dt, n = 0.15, 0.01, 0.004, 0.003, 0.5, 40
+    tau = 60.0
+    p = _params(odo_slip_sigma=0.0, odo_slip_tau_s=tau)
+    h_fwd = np.zeros((1, eskf.N_STATES))
+    h_fwd[0, 4] = 1.0  # the forward velocity error: δv_N (body y = north)
+    row = aiding.odometer_residual_rate(h_fwd, np.array([s_hat]), np.array([v]))
+    c = np.eye(3)[None]
+    g = earth.gravity(LAT, 0.0)
+    phi, qd = eskf.transition(c, np.array([[0.0, 0.0, g]]), np.array([[0.0, v, 0.0]]),
+                              np.array([LAT]), np.zeros(1), dt, p, row)
+    x = np.zeros(eskf.N_STATES)
+    x[eskf.SCALE], x[eskf.SLIP] = ds, dm
+    cov = np.zeros((1, eskf.N_STATES, eskf.N_STATES))
+    cov[0, eskf.SCALE, eskf.SCALE] = 1e-4
+    for _ in range(n):
+        x = phi[0] @ x
+        cov = eskf.propagate(cov, phi, qd)
+    t = n * dt
+    slip_area = dm * tau * (1.0 - math.exp(-t / tau))  # ∫ δm e^{−t/τ} dt
+    assert x[eskf.ODO] == pytest.approx(v * (ds * t + slip_area) / (1.0 + s_hat), rel=1e-4)
+    assert cov[0, eskf.ODO, eskf.ODO] == pytest.approx((v * t * 0.01 / (1 + s_hat)) ** 2,
+                                                       rel=1e-9)
+
+
+def test_a_rebased_residual_forgets_its_value_and_starts_with_the_reading_noise() -> None:
+    from firmware_py.nav import aiding
+
+    p = _params()
+    h_fwd = np.zeros((2, eskf.N_STATES))
+    row = aiding.odometer_residual_rate(h_fwd, np.zeros(2), np.zeros(2))
+    c = np.broadcast_to(np.eye(3), (2, 3, 3))
+    g = earth.gravity(LAT, 0.0)
+    phi, qd = eskf.transition(c, np.tile([0.0, 0.0, g], (2, 1)), np.zeros((2, 3)),
+                              np.full(2, LAT), np.zeros(2), 0.5, p, row,
+                              np.array([True, False]), 4e-6)
+    cov = np.broadcast_to(np.eye(eskf.N_STATES) * 1e-2, (2, eskf.N_STATES, eskf.N_STATES))
+    new = eskf.propagate(cov.copy(), phi, qd)
+    assert new[0, eskf.ODO, eskf.ODO] == pytest.approx(4e-6)
+    assert new[1, eskf.ODO, eskf.ODO] == pytest.approx(1e-2)
+
+
+def test_slip_is_a_gauss_markov_state() -> None:
+    p = _params(odo_slip_sigma=0.005, odo_slip_tau_s=60.0)
+    phi, qd = _at_rest(0.5, p)
+    cov = np.zeros((1, eskf.N_STATES, eskf.N_STATES))
+    for _ in range(2000):  # 1000 s ≫ τ: the stationary variance
+        cov = eskf.propagate(cov, phi, qd)
+    assert math.sqrt(cov[0, eskf.SLIP, eskf.SLIP]) == pytest.approx(0.005, rel=0.01)
+    assert phi[0, eskf.SLIP, eskf.SLIP] == pytest.approx(math.exp(-0.5 / 60.0), rel=1e-6)

@@ -19,7 +19,7 @@ def _spd(rng: np.random.Generator, n: int, scale: float) -> np.ndarray:
 
 
 def _toy(seed: int = 3, runs: int = 2, e_n: int = 18):
-    """A random linear system of 19 states, two measurement groups per interval, run through
+    """A random linear system of N states, two measurement groups per interval, run through
     a feedback filter made of ``eskf.propagate``/``eskf.update`` (the Navigator's steps)."""
     rng = np.random.default_rng(seed)
     phis = [np.eye(N) + 0.15 * rng.standard_normal((N, N)) / np.sqrt(N) for _ in range(e_n)]
