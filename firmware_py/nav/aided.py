@@ -497,7 +497,7 @@ class Navigator:
         w = max(2, round(cfg.odometer_slip_window_s / self.epoch_s))
         self._nu = np.zeros((r, w))  # the latest normalised innovations of an admitted odometer
         self._nu_n = np.zeros(r, dtype=int)
-        self.odometer_slip_stat = np.zeros(r)  # this interval's slip statistics, the larger
+        self.odometer_slip_stat = np.zeros(r)  # this interval's windowed-mean statistic
         self._s_hist = np.zeros((r, w))  # the scale estimate and its variance, same window
         self._s_var_hist = np.zeros((r, w))
         self._bad_n = np.zeros(r, dtype=int)  # consecutive gated innovations
@@ -522,12 +522,11 @@ class Navigator:
         dead: this also keeps such an interval from counting as a stand, so no ZUPT), counts
         while the machine stands, or a sustained bias; (b) one NIS beyond the χ²(1) quantile
         of ``odometer_jump_prob`` with counts (a jump); (c) a slip far beyond the slip
-        state's prior, any of three statistics beyond the χ²(1) quantile of
-        ``odometer_slip_prob``: the mean of the last ``odometer_slip_window_s`` of the
-        distance residual's normalised innovations ``(Σν)²/W`` (white for a good odometer:
-        each is taken before any of its interval's updates); the slip estimate against its
-        own spread, ``m̂_s² / (σ_s² − P_mm)`` (a Gauss–Markov estimate's variance is the
-        prior's less the error's); the scale estimate's change over the window against what
+        state's prior, either statistic beyond the χ²(1) quantile of ``odometer_slip_prob``:
+        the mean of the last ``odometer_slip_window_s`` (fewer at first) of the distance
+        residual's normalised innovations ``(Σν)²/W`` (white for a good odometer: each is
+        taken before any of its interval's updates); the scale estimate's change over the
+        window against what
         its random walk and the two estimates' variances allow, ``Δŝ² / (q_s W + σ²_now +
         σ²_then)`` (conservative: the two estimates are positively correlated). An excluded
         odometer is still tested, never applied: ``odometer_probation_s`` of clean intervals
@@ -567,11 +566,8 @@ class Navigator:
             self._nu[add, 0] = nu_d[add]
             self._nu_n = np.where(add, self._nu_n + 1, self._nu_n)
             n_w = np.minimum(self._nu_n, w)
-            t_mean = np.where(n_w > 0, self._nu.sum(1) ** 2 / np.maximum(n_w, 1), 0.0)
-            m_var = self.cov[:, eskf.SLIP, eskf.SLIP]
-            spread = np.maximum(self.params.odo_slip_sigma**2 - m_var, 1e-3 * m_var + 1e-12)
-            t_slip = self.slip**2 / spread
-            self.odometer_slip_stat = np.maximum(t_mean, t_slip)
+            self.odometer_slip_stat = np.where(
+                n_w > 0, self._nu.sum(1) ** 2 / np.maximum(n_w, 1), 0.0)
             slip = add & (self.odometer_slip_stat > self._slip_threshold)
             s_var = self.cov[:, eskf.SCALE, eskf.SCALE]
             ds2 = (self.scale - self._s_hist[:, -1]) ** 2

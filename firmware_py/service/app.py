@@ -293,7 +293,7 @@ class Service:
         return {
             "gyro_bias_rps": tuple(float(g[j] + bg[j]) for j in range(3)),
             "accel_bias_mps2": tuple(float(a[j] + nav.ba[0][j]) for j in range(3)),
-            "odometer_scale": float(nav.scale[0]),
+            "odometer_scale": float(nav.scale[0] + nav.slip[0]),  # the drive's scale now
             "gated": tuple(int(gated[k][0]) for k in ("zupt", "nhc", "odometer", "fixes")),
         }
 

@@ -65,7 +65,8 @@ def test_residual_grows_as_minus_scale_times_distance() -> None:
     speed, s, n = 0.1, 0.02, 20
     nav, seen = _cruise(speed, s, n, noise_m=0.002, update=False)
     t = nav.epoch_s * np.arange(1, n + 1)
-    assert seen == pytest.approx(-s * speed * t, rel=1e-3)
+    # (within 0.1 mm: the samples leave out the Coriolis term, 1e-5 m/s² here)
+    assert seen == pytest.approx(-s * speed * t, abs=1e-4)
 
 
 def test_distance_updates_learn_the_scale_of_a_cruise() -> None:
