@@ -92,7 +92,7 @@ def main() -> int:
         t = median_time(lambda: [encode(PoseV2.from_filter(p.seq, p.t_ms, p.q, p.v_enu, p.d_enu,
                                                            p.flags, sigma, 6, True))
                                  for p in sample], args.repeat)  # fmt: skip
-        print(f"encode(PoseV2.from_filter(...)) (the loop's call, from the filter's 19 σ): "
+        print(f"encode(PoseV2.from_filter(...)) (the loop's call, from the filter's σ): "
               f"{1e6 * t / len(sample):.2f} µs per frame")  # fmt: skip
     st = [status(k, ver) for k in range(2000)]
     t = median_time(lambda: [encode(s) for s in st], args.repeat)

@@ -120,10 +120,12 @@ def aiding_flags(acted: int, epoch: bool) -> int:
 
 
 def pose_sd(sigma: Sequence[float]) -> tuple[float, float, float]:
-    """(horizontal position m, height m, heading deg) from the filter's 19 1σ (E N U position
-    0-2, heading 8 in rad). Horizontal: √(σ_E² + σ_N²), the radial RMS error."""
-    if len(sigma) != 19:
-        raise EncodeError(f"sigma: expected the filter's 19 1-sigma values, got {len(sigma)}")
+    """(horizontal position m, height m, heading deg) from the filter's 1σ of every state (E N
+    U position 0-2, velocity 3-5, attitude 6-8, heading 8 in rad; the states after those are
+    the filter's own). Horizontal: √(σ_E² + σ_N²), the radial RMS error."""
+    if len(sigma) < 9:
+        raise EncodeError(f"sigma: expected at least the filter's 9 position, velocity and "
+                          f"attitude 1-sigma values, got {len(sigma)}")
     e, n, u, h = float(sigma[0]), float(sigma[1]), float(sigma[2]), float(sigma[8])
     return math.sqrt(e * e + n * n), u, math.degrees(h)
 

@@ -178,8 +178,8 @@ def test_from_filter_takes_the_loops_values():
                            sigma)  # fmt: skip
     assert q.flags == flags and q.aiding == 0
     assert len(encode(p)) == 80
-    with pytest.raises(EncodeError, match="19"):
-        PoseV2.from_filter(0, 0, (1, 0, 0, 0), (0, 0, 0), (0, 0, 0), 0, sigma[:18])
+    with pytest.raises(EncodeError, match="at least the filter's 9"):
+        PoseV2.from_filter(0, 0, (1, 0, 0, 0), (0, 0, 0), (0, 0, 0), 0, sigma[:8])
     with pytest.raises(EncodeError, match="aiding mask"):
         PoseV2.from_filter(0, 0, (1, 0, 0, 0), (0, 0, 0), (0, 0, 0), 0, sigma, acted=16)
 
