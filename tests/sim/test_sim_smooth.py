@@ -124,11 +124,12 @@ def test_the_recording_is_what_the_filter_computed(monkeypatch) -> None:
         np.testing.assert_allclose(dx[:, eskf.POS], rec.d_prior[k] - nom["d"][:, k],
                                    atol=1e-12)
         # q⁺ = rot(−ε) q⁻ for the interval's ε; several updates' rotations add to first order
-        # (what is left is of the order of their products, the square of the step).
+        # (what is left is of the order of their products, ½ Σ_{i<j} ε_i × ε_j: for the three
+        # updates of a moving interval at most 1.5 × the square of the step).
         q_step = att.quat_mul_array(rec.q_prior[k], att.quat_conj_array(nom["q"][:, k]))
         eps = 2.0 * q_step[:, 1:] * np.sign(q_step[:, :1])
         np.testing.assert_allclose(eps, dx[:, eskf.ATT],
-                                   atol=1e-9 + np.abs(dx[:, eskf.ATT]).max() ** 2)
+                                   atol=1e-9 + 1.5 * np.abs(dx[:, eskf.ATT]).max() ** 2)
         fixes += int(np.abs(dx[:, eskf.POS]).max() > 0.01)
     assert fixes >= 2  # the face-end fixes are among them
 
