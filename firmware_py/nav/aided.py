@@ -38,7 +38,7 @@ from firmware_py.recording import FaceEnd  # the survey datum, shared with the f
 if TYPE_CHECKING:
     from firmware_py.nav.smoother import Recorder
 
-_SPEED_BASE = 10  # intervals of the drive speed the scale's Jacobians are taken at
+_SPEED_BASE = 40  # intervals of the drive speed the scale's Jacobians are taken at (at most)
 _FIX_GATE_PROB = 1e-12
 _FIX_SD_FLOOR_M = 1e-3
 _REF_MAX = 50  # intervals in the stand's running reference: it follows a slow drift
@@ -233,13 +233,16 @@ class Navigator:
         self.fix_end = np.full(self.r, -1)
         self.fix_innovation_m = np.zeros((self.r, 3))
         # The speed the odometer's scale Jacobians are taken at: the drive's over the
-        # ``_SPEED_BASE`` intervals before this one. A speed whose error is correlated with this
-        # interval's innovation makes the gain times the innovation non-zero on average, and
-        # walks the scale off (measured over a pass: the filter's own forward speed −4 %, this
-        # interval's reading −3 %, a reading smoothed over 2 s −2 %): what corrects the
-        # velocity is the odometer, so the speed error is correlated with the velocity error,
-        # and a long baseline makes the drive speed's error small (2 mm over 5 s).
+        # ``_SPEED_BASE`` intervals before this one, or since the last stand if that is
+        # shorter (no lag at a start). A speed whose error is correlated with this interval's
+        # innovation makes the gain times the innovation non-zero on average, and walks the
+        # scale off: what corrects the velocity is the odometer, so any speed from the recent
+        # readings or the filter has an error correlated with the velocity's. Measured over
+        # the pass, one unit (ADIS16448), the scale's estimate against the truth's +1 %: the
+        # filter's own forward speed −4 %, a reading smoothed over 2 s −2 %, over 5 s −1.4 %,
+        # over 20 s −0.1 % (3 seeds): a long baseline makes the speed's error small.
         self._v_lin = np.zeros(self.r)
+        self._moving_n = np.zeros(self.r, dtype=int)  # intervals since the last stand
         self._odo_hist = (None if odometer_m is None else
                           np.repeat(np.asarray(odometer_m, dtype=float)[:, None],
                                     _SPEED_BASE + 1, axis=1))
@@ -441,8 +444,10 @@ class Navigator:
             # The drive's speed over the last intervals, for the next interval's Jacobians.
             self._odo_hist = np.roll(self._odo_hist, 1, axis=1)
             self._odo_hist[:, 0] = self._odo_hist[:, 1] + step
-            self._v_lin = (self._odo_hist[:, 0] - self._odo_hist[:, -1]) / (
-                _SPEED_BASE * self.epoch_s)
+            self._moving_n = np.where(standing, 0, self._moving_n + 1)
+            b = np.clip(self._moving_n, 1, _SPEED_BASE)
+            then = np.take_along_axis(self._odo_hist, b[:, None], axis=1)[:, 0]
+            self._v_lin = (self._odo_hist[:, 0] - then) / (b * self.epoch_s)
             self.chainage_m = self.chainage_m + step / (1.0 + self.scale + self.slip)
         if "fixes" in cfg.kinds:
             acted |= ACT_FIX * self._face_end_fix(standing)
