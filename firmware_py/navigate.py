@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import math
 import sys
 from collections.abc import Callable
@@ -31,7 +32,7 @@ import numpy as np
 
 from firmware_py import recording
 from firmware_py.cli import make_output_dir
-from firmware_py.nav import aided, fusion, smoother
+from firmware_py.nav import aided, eskf, fusion, smoother
 from firmware_py.nav import attitude as att
 from firmware_py.nav.errors import NavError
 from firmware_py.sim import aided as sim_aided
@@ -65,7 +66,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--nhc-sd", type=float, default=None,
                         metavar="M/S", help="sd of the no-sideways-motion constraint")
     parser.add_argument("--odometer-sd", type=float, default=None, metavar="M/S",
-                        help="sd of the odometer's speed over one filter interval")
+                        help="sd of the odometer's speed over one filter interval (its health "
+                        "tests)")
+    parser.add_argument("--odometer-noise", type=float, default=None, metavar="M",
+                        help="sd of the odometer reading's position error, the distance "
+                        "update's (default: the session's, else 0.002)")
+    parser.add_argument("--slip-sd", type=float, default=None, metavar="FRACTION",
+                        help="1σ of the odometer's slip while cutting, a Gauss–Markov state "
+                        "(default: the session's, else 0.005)")
+    parser.add_argument("--slip-tau", type=float, default=None, metavar="S",
+                        help="the slip's correlation time (default: the session's, else 60)")
     parser.add_argument("--scale-sd", type=float, default=None, metavar="FRACTION",
                         help="1σ of the odometer's scale factor before the run (default: the "
                         "session's, else 0.01)")
@@ -79,7 +89,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 DEFAULTS = {"aiding": "zupt,nhc,odometer,fixes", "errors": "adis16448", "align_s": 10.0,
-            "nhc_sd": aided.AidingConfig.nhc_sd_mps, "odometer_sd": 0.01, "scale_sd": 0.01}
+            "nhc_sd": aided.AidingConfig.nhc_sd_mps, "odometer_sd": 0.01, "scale_sd": 0.01,
+            "odometer_noise": aided.AidingConfig.odometer_noise_m,
+            "slip_sd": eskf.ODO_SLIP_SIGMA, "slip_tau": eskf.ODO_SLIP_TAU_S}
 
 
 def _settle(args: argparse.Namespace, meta: dict) -> None:
@@ -113,9 +125,12 @@ def run(args: argparse.Namespace) -> int:
         return _usage(f"--errors: unknown preset {args.errors!r} "
                       f"(choose from: {', '.join(sim_errors.PRESETS)})")
     for opt, v in (("--align-s", args.align_s), ("--nhc-sd", args.nhc_sd),
-                   ("--odometer-sd", args.odometer_sd), ("--scale-sd", args.scale_sd)):
+                   ("--odometer-sd", args.odometer_sd), ("--scale-sd", args.scale_sd),
+                   ("--odometer-noise", args.odometer_noise), ("--slip-tau", args.slip_tau)):
         if not (math.isfinite(v) and v > 0):
             return _usage(f"{opt} must be > 0, got {v}")
+    if not (math.isfinite(args.slip_sd) and args.slip_sd >= 0):
+        return _usage(f"--slip-sd must be ≥ 0, got {args.slip_sd}")
     if args.every_sample and args.smooth:
         return _usage("--every-sample applies to the forward solution only, not with --smooth")
     say = (lambda msg: None) if args.quiet else (lambda msg: print(f"{PROG}: {msg}",
@@ -126,6 +141,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         traj = navigate(rec, kinds, args.errors, args.align_s, args.nhc_sd, args.odometer_sd,
                         args.scale_sd, smooth=args.smooth, every_sample=args.every_sample,
+                        odometer_noise=args.odometer_noise, slip_sd=args.slip_sd,
+                        slip_tau=args.slip_tau,
                         say=say)
     except (NavError, ValueError) as exc:
         return _usage(str(exc))
@@ -151,6 +168,9 @@ def navigate(
     smooth: bool = False,
     every_sample: bool = False,
     say: Callable[[str], None] = lambda msg: None,
+    odometer_noise: float = aided.AidingConfig.odometer_noise_m,
+    slip_sd: float = eskf.ODO_SLIP_SIGMA,
+    slip_tau: float = eskf.ODO_SLIP_TAU_S,
 ) -> np.ndarray:
     """The aided solution of a recording → (E, 18) rows of ``TRAJECTORY_COLUMNS``, one per
     filter interval; ``smooth``: the smoothed solution and 1σ (``nav.smoother``). ``say``
@@ -175,7 +195,8 @@ def navigate(
     wb, fb = fusion.fuse_array(rec.gyro_rps, rec.accel_mps2, rec.rotations.tolist(),
                                rec.lever_arms_m.tolist(), rate)
     model = sim_errors.get_preset(preset)
-    params = sim_aided.filter_params(model, units, rate)
+    params = dataclasses.replace(sim_aided.filter_params(model, units, rate),
+                                 odo_slip_sigma=slip_sd, odo_slip_tau_s=slip_tau)
     start = aided.align_start(
         wb[:i0], fb[:i0], rate, float(rec.t_s[i0 - 1]), rec.lat_deg, rec.lon_deg,
         rec.h_m, rec.heading_deg, rec.heading_sd_deg, params,
@@ -189,7 +210,7 @@ def navigate(
             count_m = float(steps.min())
     cfg = aided.AidingConfig(
         kinds=kinds, nhc_sd_mps=nhc_sd, odometer_sd_mps=odometer_sd,
-        lever_arm_m=tuple(float(x) for x in rec.odometer_lever_arm_m),
+        odometer_noise_m=odometer_noise, lever_arm_m=tuple(float(x) for x in rec.odometer_lever_arm_m),
         odometer_count_m=count_m,
         face_ends=rec.face_ends if "fixes" in kinds else (),
         web_enu_m=tuple(float(x) for x in rec.web_enu_m),

@@ -231,6 +231,11 @@ def meta_json(doc: dict[str, Any], rate_hz: float, run: Run, session: Path, odom
     meta["navigate"] = {"align_s": al["static_s"], "aiding": ai["kinds"], "errors": ai["errors"],
                         "nhc_sd": ai["nhc_sd_mps"], "odometer_sd": ai["odometer_sd_mps"],
                         "scale_sd": ai["scale_sd"]}  # fmt: skip
+    # A session of before the odometer's distance update has none of these: navigate's own.
+    for key, name in (("odometer_noise", "odometer_noise_m"), ("slip_sd", "slip_sd"),
+                      ("slip_tau", "slip_tau_s")):
+        if name in ai:
+            meta["navigate"][key] = ai[name]
     meta["exported_from"] = {"session": str(session), "run": run.number, "frames": run.frames}
     meta["session"] = doc
     return meta

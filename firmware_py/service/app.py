@@ -31,6 +31,7 @@ an ``odometer-fault`` / ``odometer-recovered`` event.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import threading
@@ -551,7 +552,9 @@ class Service:
         # by default) for the units that started: they average as √units in the fused array.
         model = sim_errors.get_preset(cfg.aiding.errors)
         units = max(1, sum(self.started_units))
-        params = sim_aided.filter_params(model, units, self.rate_hz)
+        params = dataclasses.replace(sim_aided.filter_params(model, units, self.rate_hz),
+                                     odo_slip_sigma=cfg.aiding.slip_sd,
+                                     odo_slip_tau_s=cfg.aiding.slip_tau_s)
         pos = cfg.position
         start = aided.align_start(
             gyro_b, accel_b, self.rate_hz, 0.0, pos.lat_deg, pos.lon_deg, pos.h_m,

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from firmware_py.nav import aided as nav_aided
+from firmware_py.nav import eskf as nav_eskf
 from firmware_py.nav.aiding import AIDING_KINDS
 from firmware_py.service.errors import ConfigError
 from protocol import DEFAULT_BAUD
@@ -189,6 +190,11 @@ class AidingSettings:
     # odometer scale factor's 1σ before the run (as ``shearer-ins navigate``'s options).
     errors: str = DEFAULT_ERRORS
     scale_sd: float = DEFAULT_SCALE_SD
+    # The odometer's reading error (rack pitch and backlash, m) and its slip under cutting
+    # load (a Gauss–Markov process: 1σ fraction and correlation time, s): the filter's.
+    odometer_noise_m: float = _NAV.odometer_noise_m
+    slip_sd: float = nav_eskf.ODO_SLIP_SIGMA
+    slip_tau_s: float = nav_eskf.ODO_SLIP_TAU_S
 
 
 @dataclass(frozen=True)
@@ -249,6 +255,7 @@ class Config:
             filter_rate_hz=a.filter_rate_hz,
             nhc_sd_mps=a.nhc_sd_mps,
             odometer_sd_mps=a.odometer_sd_mps,
+            odometer_noise_m=a.odometer_noise_m,
             lever_arm_m=self.odometer.lever_arm_m,
             odometer_count_m=self.odometer.m_per_count or _NAV.odometer_count_m,
             still_window_s=a.still_window_s,
@@ -335,6 +342,8 @@ class Config:
                 "still_window_s": a.still_window_s, "heading_sd_deg": a.heading_sd_deg,
                 "fix_window_m": a.fix_window_m, "web_enu_m": list(a.web_enu_m),
                 "errors": a.errors, "scale_sd": a.scale_sd,
+                "odometer_noise_m": a.odometer_noise_m, "slip_sd": a.slip_sd,
+                "slip_tau_s": a.slip_tau_s,
                 "face_ends": [{"name": e.name, "chainage_m": e.chainage_m,
                                "enu_m": list(e.enu_m), "sd_m": e.sd_m} for e in a.face_ends],
             },
@@ -646,6 +655,9 @@ def _aiding(t: _Table, odometer: OdometerConfig, loop: LoopConfig,
         web_enu_m=_vec3(t, "web_enu_m", _NAV.web_enu_m),
         errors=t.string("errors", DEFAULT_ERRORS, choices=tuple(PRESETS)),
         scale_sd=t.number("scale_sd", DEFAULT_SCALE_SD, hi=1.0, **pos),
+        odometer_noise_m=t.number("odometer_noise_m", _NAV.odometer_noise_m, hi=1.0, **pos),
+        slip_sd=t.number("slip_sd", nav_eskf.ODO_SLIP_SIGMA, lo=0.0, hi=1.0),
+        slip_tau_s=t.number("slip_tau_s", nav_eskf.ODO_SLIP_TAU_S, hi=86400.0, **pos),
     )
     if max(abs(x) for x in a.web_enu_m) > 10.0:
         t.fail(t.key("web_enu_m"), f"{list(a.web_enu_m)} out of range (|component| ≤ 10 m)")

@@ -90,6 +90,9 @@ kinds = ["nhc", "odometer", "fixes", "zupt"]
 filter_rate_hz = 5.0
 nhc_sd_mps = 0.03
 odometer_sd_mps = 0.015
+odometer_noise_m = 0.003
+slip_sd = 0.01
+slip_tau_s = 30.0
 still_window_s = 1.5
 heading_sd_deg = 0.25
 fix_window_m = 20.0
@@ -97,9 +100,10 @@ web_enu_m = [0.0, 0.8, 0.0]
 """ + ENDS
     cfg = load_config_text(text)
     assert cfg.aiding.heading_sd_deg == 0.25  # for align_start, not in AidingConfig
+    assert (cfg.aiding.slip_sd, cfg.aiding.slip_tau_s) == (0.01, 30.0)  # the filter's
     assert cfg.to_aiding_config() == aided.AidingConfig(
         kinds=frozenset({"zupt", "nhc", "odometer", "fixes"}),
-        filter_rate_hz=5.0, nhc_sd_mps=0.03, odometer_sd_mps=0.015,
+        filter_rate_hz=5.0, nhc_sd_mps=0.03, odometer_sd_mps=0.015, odometer_noise_m=0.003,
         lever_arm_m=(-0.5, 2.0, -0.8), still_window_s=1.5, fix_window_m=20.0,
         web_enu_m=(0.0, 0.8, 0.0), odometer_count_m=0.0025,
         face_ends=(aided.FaceEnd("maingate", 0.0, (0.0, 0.0, 0.0), 0.05),
@@ -117,6 +121,9 @@ web_enu_m = [0.0, 0.8, 0.0]
     ('[aiding]\nkinds = ["nhc", "nhc"]\n', "aiding.kinds[1]: 'nhc' listed twice"),
     ('[aiding]\nnhc_sd_mps = 0\n', "aiding.nhc_sd_mps: 0 out of range (must be > 0)"),
     ('[aiding]\nodometer_sd_mps = -1\n', "aiding.odometer_sd_mps: -1 out of range"),
+    ('[aiding]\nodometer_noise_m = 0\n', "aiding.odometer_noise_m: 0 out of range (must be > 0)"),
+    ('[aiding]\nslip_sd = -0.1\n', "aiding.slip_sd: -0.1 out of range (must be ≥ 0)"),
+    ('[aiding]\nslip_tau_s = 0\n', "aiding.slip_tau_s: 0 out of range (must be > 0)"),
     ('[aiding]\nstill_window_s = "1"\n', "aiding.still_window_s: expected a number"),
     ('[aiding]\nheading_sd_deg = 200\n', "aiding.heading_sd_deg: 200 out of range (must be ≤ 180)"),
     ('[aiding]\nfix_window_m = 0\n', "aiding.fix_window_m: 0 out of range"),
