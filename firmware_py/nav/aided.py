@@ -84,7 +84,10 @@ class AidingConfig:
     odometer_fault_s: float = 1.0
     odometer_jump_prob: float = 1e-9
     odometer_slip_window_s: float = 20.0
-    odometer_slip_prob: float = 1e-6
+    # 1e-9, not the 1e-6 white innovations would allow: the rack's error is correlated over
+    # centimetres of travel and the linearisation is not exact (at 1e-6 one healthy one-unit
+    # MPU-6050 pass of 20 was excluded, statistic 26.1 against 23.9).
+    odometer_slip_prob: float = 1e-9
     odometer_probation_s: float = 10.0
     # The odometer's resolution: an interval without counts says only |speed| < one count per
     # interval (variance (count/interval)²/3), far less noisy than a counted speed.

@@ -108,6 +108,6 @@ def test_a_slip_far_beyond_its_prior_is_excluded_where_the_imu_holds_the_velocit
             v_sd=1e-3, events=events)
     if slip:
         assert events and events[0][1] is False and events[0][2] == "slip", events
-        assert 20.0 < events[0][0] <= 50.0, events
+        assert 20.0 < events[0][0] <= 60.0, events
     else:
         assert events == []
