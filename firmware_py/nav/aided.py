@@ -240,10 +240,8 @@ class Navigator:
         # shorter (no lag at a start). A speed whose error is correlated with this interval's
         # innovation makes the gain times the innovation non-zero on average, and walks the
         # scale off: what corrects the velocity is the odometer, so any speed from the recent
-        # readings or the filter has an error correlated with the velocity's. Measured over
-        # the pass, one unit (ADIS16448), the scale's estimate against the truth's +1 %: the
-        # filter's own forward speed −4 %, a reading smoothed over 2 s −2 %, over 5 s −1.4 %,
-        # over 20 s −0.1 % (3 seeds): a long baseline makes the speed's error small.
+        # readings or the filter has an error correlated with the velocity's; a long baseline
+        # makes the speed's error small (the measured walks: AIDING.md §2).
         self._v_lin = np.zeros(self.r)
         self._moving_n = np.zeros(self.r, dtype=int)  # intervals since the last stand
         self._odo_hist = (None if odometer_m is None else
