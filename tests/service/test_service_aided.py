@@ -44,7 +44,7 @@ class RecordingService(Service):
         nav = self.navigator
         g = tuple(float(self.gyro_bias_b[j] + (nav.bg[0] + nav.mg[0])[j]) for j in range(3))
         a = tuple(float(self.accel_bias_b[j] + nav.ba[0][j]) for j in range(3))
-        return g, a, float(nav.scale[0])
+        return g, a, float(nav.scale[0] + nav.slip[0])  # the drive's scale now
 
     def _filter_stage(self, now_ns):
         super()._filter_stage(now_ns)
