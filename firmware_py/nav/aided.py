@@ -251,6 +251,10 @@ class Navigator:
         # ``nav.smoother.Recorder`` when a smoother is to run after the pass; None: no cost.
         self.recorder: Recorder | None = None
         self.history: strapdown.NavHistory | None = None  # the last interval's integration
+        # The product of the feedback's attitude rotations, nav axes: ``Aᵀ Ĉ`` is the attitude
+        # without the filter's own corrections, the accelerometer bias's first-estimate
+        # mapping (``eskf.transition``'s ``c_ba``, nav.eskf "accelerometer bias and tilt").
+        self.fb_rot = np.broadcast_to(np.eye(3), (self.r, 3, 3)).copy()
         self._arrays_from_states()
 
     # -- nominal state as arrays ---------------------------------------------------------
@@ -337,10 +341,12 @@ class Navigator:
         c_bn, w_mean, omega_nb0 = self._body_rates(w_raw)
         f_mean = a.mean(axis=1)
         f_n = np.einsum("rij,rj->ri", c_bn, f_mean)
-        phi, qd = eskf.transition(c_bn, f_n, self.v, self.lat, self.h, self.epoch_s, self.params)
+        c_ba = self.fb_rot.transpose(0, 2, 1) @ c_bn
+        phi, qd = eskf.transition(c_bn, f_n, self.v, self.lat, self.h, self.epoch_s, self.params,
+                                  c_ba)
         self.cov = eskf.propagate(self.cov, phi, qd)
         if self.recorder is not None:
-            self.recorder.prior(c_bn, f_n, self.v, self.lat, self.h)
+            self.recorder.prior(c_bn, f_n, self.v, self.lat, self.h, c_ba)
         yield
 
         lever = np.asarray(cfg.lever_arm_m, dtype=float)
@@ -645,6 +651,8 @@ class Navigator:
         """Correct the nominal state by the estimated errors (estimate minus truth)."""
         if self.recorder is not None:
             self.recorder.feedback(dx)
+        rot = att.dcm_from_quat_array(att.quat_from_rotvec_array(-dx[:, eskf.ATT]))
+        self.fb_rot = rot @ self.fb_rot
         for k, x in feed_back({k: getattr(self, k) for k in NOMINAL_KEYS}, dx).items():
             setattr(self, k, x)
 

@@ -14,6 +14,7 @@ import pytest
 from firmware_py import cli
 from firmware_py.nav import aided as nav_aided
 from firmware_py.sim import aided, scenarios
+from firmware_py.sim import errors as sim_errors
 
 ALL = frozenset({"zupt", "nhc", "odometer", "fixes"})
 LEAD_S = 30.0
@@ -63,17 +64,27 @@ def test_stand_still_is_declared_only_while_the_machine_stands(monkeypatch) -> N
 def test_reported_sigma_matches_the_errors_over_seeds() -> None:
     res = aided.run("shuttle", "adis16448", runs=20, kinds=frozenset({"zupt", "nhc", "odometer"}),
                     static_lead_s=LEAD_S, solutions=("differential",))
-    e, s = res.err["differential"][:, -1], res.sigma["differential"][:, -1]
+    err, sig = res.err["differential"], res.sigma["differential"]
+    e, s = err[:, -1], sig[:, -1]
     nrms = {name: math.sqrt(np.mean((e[:, col] / s[:, col]) ** 2))
             for col, name in ((0, "heading"), (6, "east"), (7, "north"), (8, "up"))}
-    for name in ("heading", "north"):
+    for name in ("heading", "north", "up"):
         assert 0.5 < nrms[name] < 1.6, f"{name}: normalised RMS {nrms[name]:.2f} over 20 seeds"
     # Across this back-and-forth track the heading error largely cancels, and the filter's σ
     # stays cautious there (0.5 measured); it must never be overconfident.
     assert nrms["east"] < 1.8, f"east: normalised RMS {nrms['east']:.2f} over 20 seeds"
-    # Height is the pitch error × distance, and the pitch σ is too small on this track (error/σ
-    # RMS 2.5, up to 5.6σ: a known limit, docs/AIDING.md §5); up measured 1.80.
-    assert nrms["up"] < 2.0, f"up: normalised RMS {nrms['up']:.2f} over 20 seeds"
+    # Pitch and roll over the whole run: the shuttle never rotates, so the levelled tilt and
+    # the horizontal accelerometer bias stay one unobservable direction (nav.eskf) and the
+    # tilt σ may not fall below what the levelling gives, the fused turn-on bias over g
+    # (0.57°; the filter mapping the bias with its corrected attitude fell to 0.33° while the
+    # errors grew to 1°, error/σ RMS 2.8).
+    model = sim_errors.get_preset("adis16448")
+    level_deg = math.degrees(aided.turn_on_accel_sd(model, 4) / 9.80)
+    for col, name in ((1, "pitch"), (2, "roll")):
+        assert sig[:, :, col].min() > 0.85 * level_deg, (
+            f"{name}: σ fell to {sig[:, :, col].min():.3f}° below the levelling's {level_deg:.3f}°")
+        ratio = math.sqrt(np.mean((err[:, :, col] / sig[:, :, col]) ** 2))
+        assert 0.6 < ratio < 1.5, f"{name}: normalised RMS {ratio:.2f} over 20 seeds"
 
 
 def test_simulate_aiding_table_and_json(capsys) -> None:
