@@ -166,6 +166,29 @@ def feed_back(nom: dict[str, np.ndarray], dx: np.ndarray) -> dict[str, np.ndarra
     return out
 
 
+def bias_reset(cov: np.ndarray, c_bn: np.ndarray, d_eps: np.ndarray) -> np.ndarray:
+    """The covariance ``cov`` (R,19,19) after the feedback rotates the attitude ``c_bn`` by
+    ``−d_eps`` (R,3): the accelerometer bias error re-expressed so that its nav-axes effect
+    ``Ĉ δb_a`` is what it was, ``δb_a ← exp([(Ĉᵀ dε)×]) δb_a``.
+
+    Why: without a rotation of the body the levelled tilt and the horizontal bias are one
+    unobservable direction, ``[gⁿ×]ε = Ĉδb_a``. Exactly, a feedback changes the nav-axes
+    specific-force error by what it corrects alone (``Ĉ'(f̃ − b̂') − Ĉ(f̃ − b̂)``, no unknown
+    in it). The linear model's ``−Ĉ'δb_a`` instead gains ``[dε×]Ĉδb_a``, the correction
+    times the unknown bias (the truth cancels it with the ``½[ε×]²gⁿ`` the first order
+    drops): its vertical row is then read by the vertical NHC as bias and so as tilt
+    information that does not exist (the EKF inconsistency of linearising at moving
+    estimates; Huang, Mourikis & Roumeliotis, IJRR 29(5), 2010). Re-expressed, the direction
+    stays unobservable. The two forms differ by ``[dε×]δb_a``, second order.
+    """
+    w = np.einsum("rji,rj->ri", c_bn, d_eps)  # Ĉᵀ dε, body axes
+    if not np.any(w):
+        return cov
+    g = np.broadcast_to(np.eye(eskf.N_STATES), cov.shape).copy()
+    g[:, eskf.BA, eskf.BA] = att.dcm_from_quat_array(att.quat_from_rotvec_array(w))
+    return g @ cov @ g.transpose(0, 2, 1)
+
+
 class Navigator:
     """R runs of the aided strapdown (module doc). Feed it one filter interval at a time."""
 
@@ -251,10 +274,6 @@ class Navigator:
         # ``nav.smoother.Recorder`` when a smoother is to run after the pass; None: no cost.
         self.recorder: Recorder | None = None
         self.history: strapdown.NavHistory | None = None  # the last interval's integration
-        # The product of the feedback's attitude rotations, nav axes: ``Aᵀ Ĉ`` is the attitude
-        # without the filter's own corrections, the accelerometer bias's first-estimate
-        # mapping (``eskf.transition``'s ``c_ba``, nav.eskf "accelerometer bias and tilt").
-        self.fb_rot = np.broadcast_to(np.eye(3), (self.r, 3, 3)).copy()
         self._arrays_from_states()
 
     # -- nominal state as arrays ---------------------------------------------------------
@@ -341,12 +360,10 @@ class Navigator:
         c_bn, w_mean, omega_nb0 = self._body_rates(w_raw)
         f_mean = a.mean(axis=1)
         f_n = np.einsum("rij,rj->ri", c_bn, f_mean)
-        c_ba = self.fb_rot.transpose(0, 2, 1) @ c_bn
-        phi, qd = eskf.transition(c_bn, f_n, self.v, self.lat, self.h, self.epoch_s, self.params,
-                                  c_ba)
+        phi, qd = eskf.transition(c_bn, f_n, self.v, self.lat, self.h, self.epoch_s, self.params)
         self.cov = eskf.propagate(self.cov, phi, qd)
         if self.recorder is not None:
-            self.recorder.prior(c_bn, f_n, self.v, self.lat, self.h, c_ba)
+            self.recorder.prior(c_bn, f_n, self.v, self.lat, self.h)
         yield
 
         lever = np.asarray(cfg.lever_arm_m, dtype=float)
@@ -651,8 +668,7 @@ class Navigator:
         """Correct the nominal state by the estimated errors (estimate minus truth)."""
         if self.recorder is not None:
             self.recorder.feedback(dx)
-        rot = att.dcm_from_quat_array(att.quat_from_rotvec_array(-dx[:, eskf.ATT]))
-        self.fb_rot = rot @ self.fb_rot
+        self.cov = bias_reset(self.cov, att.dcm_from_quat_array(self.q), dx[:, eskf.ATT])
         for k, x in feed_back({k: getattr(self, k) for k in NOMINAL_KEYS}, dx).items():
             setattr(self, k, x)
 

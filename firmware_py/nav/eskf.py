@@ -47,18 +47,6 @@ nothing while the odometer holds the speed (docs/AIDING.md §5 for when it does 
 The transform is applied to ``F`` in ``transition``: the ``δv``-form model above stays the one
 written down.
 
-* accelerometer bias and tilt: without a rotation of the body the horizontal bias and the
-  levelled tilt are one unobservable direction, ``[gⁿ×]ε = Ĉδb_a`` (horizontal), ``F`` maps it
-  to nothing. Mapped with the current ``Ĉ``, every feedback of a tilt correction ``dε`` tilts
-  the bias's mapping by ``dε`` too: its nav-vertical row gains ``dε × Ĉδb_a``, the product of
-  the estimate's change and the bias error that the truth has only at second order (tilt
-  error × bias error), and the vertical NHC then reads that as bias — and so as tilt —
-  information that does not exist (the classic EKF inconsistency of linearising at moving
-  estimates: Huang, Mourikis & Roumeliotis, "Observability-based rules for designing
-  consistent EKF SLAM estimators", IJRR 29(5), 2010). The navigator therefore maps the bias
-  with the first-estimate attitude ``A ᵀĈ``, ``A`` the product of the feedback rotations
-  (the body's own rotation, the strapdown's, stays in it), which keeps the direction
-  unobservable: the ``c_ba`` argument of ``transition``.
 * gyro bias: a random constant (the turn-on bias, measured at start-up and at every stop) plus
   a first-order Gauss–Markov in-run part, ``ṁ = −m/τ + w``, ``q = 2σ²/τ`` — the split the
   sensor really has; one decaying state would forget the constant part and "observe" heading
@@ -155,14 +143,11 @@ def transition(
     h_m: np.ndarray,
     dt_s: float,
     p: FilterParams,
-    c_ba: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(Φ, Q_d), each (R, 19, 19), for one interval of ``dt_s`` from the nominal state.
 
     ``c_bn`` (R,3,3) ``Ĉ_b^n``; ``f_n`` (R,3) specific force in nav axes; ``v_enu`` (R,3);
-    ``lat_rad``, ``h_m`` (R,). ``c_ba`` (R,3,3): the attitude the accelerometer bias is
-    mapped into nav axes with (default ``c_bn``); the navigator passes ``Ĉ`` without the
-    filter's own attitude corrections (module doc, "Accelerometer bias and tilt").
+    ``lat_rad``, ``h_m`` (R,).
     """
     r = c_bn.shape[0]
     sl, cl = np.sin(lat_rad), np.cos(lat_rad)
@@ -178,7 +163,7 @@ def transition(
     coriolis = skew(2.0 * w_ie + w_en)
     f[:, VEL, VEL] = -coriolis
     f[:, VEL, ATT] = -skew(f_n)
-    f[:, VEL, BA] = -(c_bn if c_ba is None else c_ba)
+    f[:, VEL, BA] = -c_bn
     f[:, 5, 2] = 2.0 * g / (np.sqrt(rm * rn) + h_m)  # gravity gradient 2g/R
     f[:, ATT, ATT] = -skew(w_ie + w_en)
     # −δω_en from δv, −δω_ie from δL = δr_N / (R_M + h)

@@ -59,8 +59,8 @@ class Recorder:
     """What the smoother needs of each filter interval of a ``Navigator`` (module doc).
 
     Set ``navigator.recorder = Recorder(navigator)`` before the first interval; the navigator
-    then calls ``prior``, ``feedback`` and ``posterior`` every interval. About 2 kB (262
-    numbers) per run and interval (a 62-minute pass at 2 Hz: 16 MB per run).
+    then calls ``prior``, ``feedback`` and ``posterior`` every interval. About 2 kB (253
+    numbers) per run and interval (a 62-minute pass at 2 Hz: 15 MB per run).
     """
 
     def __init__(self, nav: aided.Navigator) -> None:
@@ -75,11 +75,10 @@ class Recorder:
         self._dx_now = np.zeros((self.r, N))
 
     def prior(self, c_bn: np.ndarray, f_n: np.ndarray, v: np.ndarray, lat: np.ndarray,
-              h: np.ndarray, c_ba: np.ndarray) -> None:
+              h: np.ndarray) -> None:
         """The interval's ``eskf.transition`` inputs; starts the interval's feedback sum."""
         self._trans.append(np.concatenate(
-            (c_bn.reshape(self.r, 9), f_n, v, lat[:, None], h[:, None],
-             c_ba.reshape(self.r, 9)), axis=1))
+            (c_bn.reshape(self.r, 9), f_n, v, lat[:, None], h[:, None]), axis=1))
         self._dx_now = np.zeros((self.r, N))
 
     def feedback(self, dx: np.ndarray) -> None:
@@ -101,8 +100,7 @@ class Recorder:
         """(Φ_k, Q_k), (R,19,19) each, as the filter computed them for interval k."""
         x = self._trans[k]
         return eskf.transition(x[:, 0:9].reshape(self.r, 3, 3), x[:, 9:12], x[:, 12:15],
-                               x[:, 15], x[:, 16], self.epoch_s, self.params,
-                               x[:, 17:26].reshape(self.r, 3, 3))
+                               x[:, 15], x[:, 16], self.epoch_s, self.params)
 
     def posterior_cov(self, k: int) -> np.ndarray:
         return unpack_sym(self._cov[k])
