@@ -597,7 +597,7 @@ class Navigator:
         uncertain times that speed error, which the NHC then reads as attitude. Negligible
         while the odometer holds the speed (ξ_v's forward part is δv's); without it
         (excluded) the speed error grows to the order of the speed (measured on a dead
-        odometer, 130 s: 1.6–8.8σ along the face without this term, 0.9–4.6σ with it)."""
+        odometer, 130 s: 1.6–8.8σ along the face without this term, 0.9–4.7σ with it)."""
         c_nb = c_bn.transpose(0, 2, 1)
         p_v = c_nb @ self.cov[:, eskf.VEL, eskf.VEL] @ c_bn
         p_e = c_nb @ self.cov[:, eskf.ATT, eskf.ATT] @ c_bn

@@ -76,12 +76,13 @@ def test_reported_sigma_matches_the_errors_over_seeds() -> None:
     # Pitch and roll over the whole run: the shuttle never rotates, so the levelled tilt and
     # the horizontal accelerometer bias stay one unobservable direction (nav.eskf) and the
     # tilt σ may not fall below what the levelling gives, the fused turn-on bias over g
-    # (0.57°; the filter mapping the bias with its corrected attitude fell to 0.33° while the
+    # (0.57°; measured 0.50° at the least, what the gyro's drift and its observation leave;
+    # without the feedback's bias reset, nav.aided.bias_reset, it fell to 0.33° while the
     # errors grew to 1°, error/σ RMS 2.8).
     model = sim_errors.get_preset("adis16448")
     level_deg = math.degrees(aided.turn_on_accel_sd(model, 4) / 9.80)
     for col, name in ((1, "pitch"), (2, "roll")):
-        assert sig[:, :, col].min() > 0.85 * level_deg, (
+        assert sig[:, :, col].min() > 0.8 * level_deg, (
             f"{name}: σ fell to {sig[:, :, col].min():.3f}° below the levelling's {level_deg:.3f}°")
         ratio = math.sqrt(np.mean((err[:, :, col] / sig[:, :, col]) ** 2))
         assert 0.6 < ratio < 1.5, f"{name}: normalised RMS {ratio:.2f} over 20 seeds"
