@@ -14,7 +14,8 @@ for the simulator's Monte Carlo). Each filter interval (``filter_rate_hz``, defa
 4. applies the measurements that exist now, each its own gated Joseph update: standing →
    ZUPT + ZARU (and a face-end fix when the corrected chainage is within ``fix_window_m`` of a
    configured end); moving → NHC and the odometer's speed;
-5. feeds the estimated errors back into the nominal state and zeroes the error state.
+5. feeds the estimated errors back into the nominal state and zeroes the error state,
+   re-expressing the accelerometer bias error for the corrected attitude (``bias_reset``).
 
 The error state, its units and sign convention are those of ``nav.eskf``.
 """
@@ -166,10 +167,16 @@ def feed_back(nom: dict[str, np.ndarray], dx: np.ndarray) -> dict[str, np.ndarra
     return out
 
 
+def bias_reset_rotation(c_bn: np.ndarray, d_eps: np.ndarray) -> np.ndarray:
+    """(R,3,3) ``exp([(Ĉᵀ dε)×])``: how ``bias_reset`` turns the bias error."""
+    return att.dcm_from_quat_array(att.quat_from_rotvec_array(
+        np.einsum("rji,rj->ri", c_bn, d_eps)))
+
+
 def bias_reset(cov: np.ndarray, c_bn: np.ndarray, d_eps: np.ndarray) -> np.ndarray:
     """The covariance ``cov`` (R,19,19) after the feedback rotates the attitude ``c_bn`` by
     ``−d_eps`` (R,3): the accelerometer bias error re-expressed so that its nav-axes effect
-    ``Ĉ δb_a`` is what it was, ``δb_a ← exp([(Ĉᵀ dε)×]) δb_a``.
+    ``Ĉ δb_a`` is what it was, ``δb_a ← exp([(Ĉᵀ dε)×]) δb_a`` (``bias_reset_rotation``).
 
     Why: without a rotation of the body the levelled tilt and the horizontal bias are one
     unobservable direction, ``[gⁿ×]ε = Ĉδb_a``. Exactly, a feedback changes the nav-axes
@@ -181,11 +188,10 @@ def bias_reset(cov: np.ndarray, c_bn: np.ndarray, d_eps: np.ndarray) -> np.ndarr
     estimates; Huang, Mourikis & Roumeliotis, IJRR 29(5), 2010). Re-expressed, the direction
     stays unobservable. The two forms differ by ``[dε×]δb_a``, second order.
     """
-    w = np.einsum("rji,rj->ri", c_bn, d_eps)  # Ĉᵀ dε, body axes
-    if not np.any(w):
+    if not np.any(d_eps):
         return cov
     g = np.broadcast_to(np.eye(eskf.N_STATES), cov.shape).copy()
-    g[:, eskf.BA, eskf.BA] = att.dcm_from_quat_array(att.quat_from_rotvec_array(w))
+    g[:, eskf.BA, eskf.BA] = bias_reset_rotation(c_bn, d_eps)
     return g @ cov @ g.transpose(0, 2, 1)
 
 
@@ -666,9 +672,10 @@ class Navigator:
 
     def _feedback(self, dx: np.ndarray) -> None:
         """Correct the nominal state by the estimated errors (estimate minus truth)."""
+        c_bn = att.dcm_from_quat_array(self.q)
         if self.recorder is not None:
-            self.recorder.feedback(dx)
-        self.cov = bias_reset(self.cov, att.dcm_from_quat_array(self.q), dx[:, eskf.ATT])
+            self.recorder.feedback(dx, bias_reset_rotation(c_bn, dx[:, eskf.ATT]))
+        self.cov = bias_reset(self.cov, c_bn, dx[:, eskf.ATT])
         for k, x in feed_back({k: getattr(self, k) for k in NOMINAL_KEYS}, dx).items():
             setattr(self, k, x)
 

@@ -59,8 +59,8 @@ class Recorder:
     """What the smoother needs of each filter interval of a ``Navigator`` (module doc).
 
     Set ``navigator.recorder = Recorder(navigator)`` before the first interval; the navigator
-    then calls ``prior``, ``feedback`` and ``posterior`` every interval. About 2 kB (253
-    numbers) per run and interval (a 62-minute pass at 2 Hz: 15 MB per run).
+    then calls ``prior``, ``feedback`` and ``posterior`` every interval. About 2 kB (262
+    numbers) per run and interval (a 62-minute pass at 2 Hz: 16 MB per run).
     """
 
     def __init__(self, nav: aided.Navigator) -> None:
@@ -73,6 +73,8 @@ class Recorder:
         self._dx: list[np.ndarray] = []
         self._nom: list[np.ndarray] = []
         self._dx_now = np.zeros((self.r, N))
+        self._reset: list[np.ndarray] = []
+        self._reset_now = np.broadcast_to(np.eye(3), (self.r, 3, 3)).copy()
 
     def prior(self, c_bn: np.ndarray, f_n: np.ndarray, v: np.ndarray, lat: np.ndarray,
               h: np.ndarray) -> None:
@@ -80,15 +82,20 @@ class Recorder:
         self._trans.append(np.concatenate(
             (c_bn.reshape(self.r, 9), f_n, v, lat[:, None], h[:, None]), axis=1))
         self._dx_now = np.zeros((self.r, N))
+        self._reset_now = np.broadcast_to(np.eye(3), (self.r, 3, 3)).copy()
 
-    def feedback(self, dx: np.ndarray) -> None:
+    def feedback(self, dx: np.ndarray, bias_rot: np.ndarray) -> None:
+        """One update's feedback ``dx`` and the rotation it gave the accelerometer bias
+        error (``aided.bias_reset``)."""
         self._dx_now = self._dx_now + dx
+        self._reset_now = bias_rot @ self._reset_now
 
     def posterior(self, nav: aided.Navigator) -> None:
         """The interval's end: P⁺, the summed feedback and the nominal state after it."""
         self.t_s.append(nav.t_s)
         self._cov.append(pack_sym(nav.cov))
         self._dx.append(self._dx_now)
+        self._reset.append(self._reset_now.reshape(self.r, 9))
         self._nom.append(np.concatenate(
             [np.asarray(getattr(nav, k), dtype=float).reshape(self.r, w) for k, w in NOMINAL],
             axis=1))
@@ -97,10 +104,15 @@ class Recorder:
         return len(self._cov)
 
     def transition(self, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """(Φ_k, Q_k), (R,19,19) each, as the filter computed them for interval k."""
+        """(Φ_k, Q_k), (R,19,19) each, as the filter computed them for interval k, followed by
+        the interval's bias reset G (``aided.bias_reset``, a linear change of the error's
+        coordinates): (GΦ, GQGᵀ), so that the prior is in the posterior's coordinates."""
         x = self._trans[k]
-        return eskf.transition(x[:, 0:9].reshape(self.r, 3, 3), x[:, 9:12], x[:, 12:15],
-                               x[:, 15], x[:, 16], self.epoch_s, self.params)
+        phi, qd = eskf.transition(x[:, 0:9].reshape(self.r, 3, 3), x[:, 9:12], x[:, 12:15],
+                                  x[:, 15], x[:, 16], self.epoch_s, self.params)
+        g = np.broadcast_to(np.eye(N), phi.shape).copy()
+        g[:, eskf.BA, eskf.BA] = self._reset[k].reshape(self.r, 3, 3)
+        return g @ phi, g @ qd @ g.transpose(0, 2, 1)
 
     def posterior_cov(self, k: int) -> np.ndarray:
         return unpack_sym(self._cov[k])
@@ -178,7 +190,10 @@ def rts(
         s = np.sqrt(np.where(known, 1.0, d))
         a = p_pri / (s[:, :, None] * s[:, None, :]) + known[:, :, None] * eye
         b = np.where(known[:, :, None], 0.0, (phi @ p_post) / s[:, :, None])
-        c = (np.linalg.solve(a, b) / s[:, :, None]).transpose(0, 2, 1)
+        # The pseudo-inverse: the bias reset (nav.aided) turns an ideal sensor's exactly known
+        # bias components into barely known ones perfectly correlated with the rest (a
+        # singular a); a direction without variance gets no gain.
+        c = ((np.linalg.pinv(a, rcond=1e-12, hermitian=True) @ b) / s[:, :, None]).transpose(0, 2, 1)
         ds = np.einsum("rij,rj->ri", c, ds + feedback_sum(k + 1))
         icf = eye - c @ phi
         p_s = icf @ p_post @ icf.transpose(0, 2, 1) + c @ (qd + p_s) @ c.transpose(0, 2, 1)
