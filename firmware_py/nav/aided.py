@@ -15,7 +15,8 @@ for the simulator's Monte Carlo). Each filter interval (``filter_rate_hz``, defa
    ZUPT + ZARU (and a face-end fix when the corrected chainage is within ``fix_window_m`` of a
    configured end); moving → NHC and the odometer's distance (the residual ``odo_x`` between
    the filter's forward distance of the contact point and the odometer's, ``eskf`` state ξ);
-5. feeds the estimated errors back into the nominal state and zeroes the error state.
+5. feeds the estimated errors back into the nominal state and zeroes the error state,
+   re-expressing the accelerometer bias error for the corrected attitude (``bias_reset``).
 
 The error state, its units and sign convention are those of ``nav.eskf``.
 """
@@ -172,6 +173,39 @@ def feed_back(nom: dict[str, np.ndarray], dx: np.ndarray) -> dict[str, np.ndarra
     out["scale"] = nom["scale"] - dx[..., eskf.SCALE]
     out["slip"] = nom["slip"] - dx[..., eskf.SLIP]
     out["odo_x"] = nom["odo_x"] - dx[..., eskf.ODO]
+    return out
+
+
+def bias_reset_rotation(c_bn: np.ndarray, d_eps: np.ndarray) -> np.ndarray:
+    """(R,3,3) ``exp([(Ĉᵀ dε)×])``: how ``bias_reset`` turns the bias error."""
+    return att.dcm_from_quat_array(att.quat_from_rotvec_array(
+        np.einsum("rji,rj->ri", c_bn, d_eps)))
+
+
+def bias_reset(cov: np.ndarray, c_bn: np.ndarray, d_eps: np.ndarray) -> np.ndarray:
+    """The covariance ``cov`` (R,N,N) after the feedback rotates the attitude ``c_bn`` by
+    ``−d_eps`` (R,3): the accelerometer bias error re-expressed so that its nav-axes effect
+    ``Ĉ δb_a`` is what it was, ``δb_a ← exp([(Ĉᵀ dε)×]) δb_a`` (``bias_reset_rotation``).
+
+    Why: without a rotation of the body the levelled tilt and the horizontal bias are one
+    unobservable direction, ``[gⁿ×]ε = Ĉδb_a``. Exactly, a feedback changes the nav-axes
+    specific-force error by what it corrects alone (``Ĉ'(f̃ − b̂') − Ĉ(f̃ − b̂)``, no unknown
+    in it). The linear model's ``−Ĉ'δb_a`` instead gains ``[dε×]Ĉδb_a``, the correction
+    times the unknown bias (the truth cancels it with the ``½[ε×]²gⁿ`` the first order
+    drops): its vertical row is then read by the vertical NHC as bias and so as tilt
+    information that does not exist (the EKF inconsistency of linearising at moving
+    estimates; Huang, Mourikis & Roumeliotis, IJRR 29(5), 2010). Re-expressed, the direction
+    stays unobservable. The two forms differ by ``[dε×]δb_a``, second order.
+    """
+    return rotate_bias_error(cov, bias_reset_rotation(c_bn, d_eps))
+
+
+def rotate_bias_error(cov: np.ndarray, rot: np.ndarray) -> np.ndarray:
+    """``G P Gᵀ`` with G the identity but for the accelerometer bias block ``rot`` (R,3,3):
+    only the bias rows and columns change."""
+    out = cov.copy()
+    out[:, eskf.BA, :] = rot @ out[:, eskf.BA, :]
+    out[:, :, eskf.BA] = out[:, :, eskf.BA] @ rot.transpose(0, 2, 1)
     return out
 
 
@@ -624,7 +658,7 @@ class Navigator:
         uncertain times that speed error, which the NHC then reads as attitude. Negligible
         while the odometer holds the speed (ξ_v's forward part is δv's); without it
         (excluded) the speed error grows to the order of the speed (measured on a dead
-        odometer, 130 s: 1.6–8.8σ along the face without this term, 0.9–4.6σ with it)."""
+        odometer, 130 s: 1.6–8.8σ along the face without this term, 0.9–4.7σ with it)."""
         c_nb = c_bn.transpose(0, 2, 1)
         p_v = c_nb @ self.cov[:, eskf.VEL, eskf.VEL] @ c_bn
         p_e = c_nb @ self.cov[:, eskf.ATT, eskf.ATT] @ c_bn
@@ -693,8 +727,10 @@ class Navigator:
 
     def _feedback(self, dx: np.ndarray) -> None:
         """Correct the nominal state by the estimated errors (estimate minus truth)."""
+        rot = bias_reset_rotation(att.dcm_from_quat_array(self.q), dx[:, eskf.ATT])
         if self.recorder is not None:
-            self.recorder.feedback(dx)
+            self.recorder.feedback(dx, rot)
+        self.cov = rotate_bias_error(self.cov, rot)
         for k, x in feed_back({k: getattr(self, k) for k in NOMINAL_KEYS}, dx).items():
             setattr(self, k, x)
 
