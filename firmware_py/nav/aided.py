@@ -398,12 +398,15 @@ class Navigator:
         f_mean = a.mean(axis=1)
         f_n = np.einsum("rij,rj->ri", c_bn, f_mean)
         lever = np.asarray(cfg.lever_arm_m, dtype=float)
-        odo_row = rebase = None
-        if "odometer" in cfg.kinds and self._odo_last is not None:
-            _, h_p = aiding.body_velocity(self.v, c_bn, omega_nb0, lever)
-            odo_row = aiding.odometer_residual_rate(h_p[:, 1], self.scale + self.slip,
-                                                    self._v_lin)
-            rebase = self._odo_rebase
+        odo_row = rebase = h_fwd = None
+        if self._odo_last is not None:
+            # The forward row of the contact point's velocity Jacobian: the residual's F row
+            # and the health test's speed innovation (no update comes between the two).
+            h_fwd = aiding.body_velocity(self.v, c_bn, omega_nb0, lever)[1][:, 1]
+            if "odometer" in cfg.kinds:
+                odo_row = aiding.odometer_residual_rate(h_fwd, self.scale + self.slip,
+                                                        self._v_lin)
+                rebase = self._odo_rebase
         phi, qd = eskf.transition(c_bn, f_n, self.v, self.lat, self.h, self.epoch_s, self.params,
                                   odo_row, rebase, self._odo_var)
         self.cov = eskf.propagate(self.cov, phi, qd)
@@ -431,7 +434,9 @@ class Navigator:
                 v_fwd_mean * self.epoch_s - step / (1.0 + self.scale + self.slip))
             self._still_epochs = np.where(step == 0.0, self._still_epochs + 1, 0)
             still = self._inertially_still(g, a, f_mean, w_mean)
-            odo_trusted = self._odometer_health(step, v_fwd_mean, w_raw, still & (self._ref_n > 0))
+            assert h_fwd is not None  # computed above whenever _odo_last is
+            odo_trusted = self._odometer_health(step, v_fwd_mean, h_fwd,
+                                                still & (self._ref_n > 0))
             standing = (self._still_epochs >= self._window_epochs) & still & odo_trusted
         else:
             step = None
@@ -550,12 +555,14 @@ class Navigator:
         self._slip_var0 = self.cov[:, eskf.SLIP, eskf.SLIP].copy()
 
     def _odometer_health(
-        self, step: np.ndarray, v_fwd_mean: np.ndarray, w_raw: np.ndarray, held: np.ndarray
+        self, step: np.ndarray, v_fwd_mean: np.ndarray, h_fwd: np.ndarray, held: np.ndarray
     ) -> np.ndarray:
         """Test the odometer's speed against the filter's prediction, before any update, and
         exclude or readmit it; returns (R,) whether this interval's reading may be used
-        (admitted and not failing now). ``held``: the machine stands by the inertial test
-        against an established stand's reference.
+        (admitted and not failing now). ``h_fwd`` (R,N): the forward row of the contact
+        point's velocity Jacobian (``aiding.body_velocity``) in this interval's state;
+        ``held``: the machine stands by the inertial test against an established stand's
+        reference.
 
         The statistic is the speed innovation's NIS ``ν² = z²/(H P Hᵀ + R)`` (χ²(1) for a
         good odometer); for an interval without counts R is the resolution's,
@@ -579,10 +586,7 @@ class Navigator:
         state's error and are not white.)
         """
         cfg = self.config
-        c_bn, _, omega_nb = self._body_rates(w_raw)
-        lever = np.asarray(cfg.lever_arm_m, dtype=float)
-        _, h_p = aiding.body_velocity(self.v, c_bn, omega_nb, lever)
-        m = aiding.odometer_speed(v_fwd_mean, h_p[:, 1], step / self.epoch_s,
+        m = aiding.odometer_speed(v_fwd_mean, h_fwd, step / self.epoch_s,
                                   self.scale + self.slip, cfg.odometer_sd_mps, self._v_lin)
         h = m.h[:, 0]
         counts = step != 0.0
