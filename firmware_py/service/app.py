@@ -184,7 +184,7 @@ class Service:
         self._hist: list[strapdown.NavState] = []  # the loop's states since the interval began
         self._bias_g: Vec3 = (0.0, 0.0, 0.0)  # the filter's biases for the steps in between
         self._bias_a: Vec3 = (0.0, 0.0, 0.0)
-        self._sigma: Any = None  # the filter's 1σ (19,), as of the last interval end
+        self._sigma: Any = None  # the filter's 1σ (eskf.N_STATES,), as of the last interval end
         self._estimates: dict[str, Any] = {}  # status frame's filter fields, as of then too
         self._acted = 0  # ACT_* bits of the interval whose filter work ended in this cycle
         self._epoch = False  # whether one did
