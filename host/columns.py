@@ -14,10 +14,18 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from typing import Any
 
 from host.attitude import heading_pitch_roll_deg
-from protocol.messages import MAX_UNITS, MESSAGE_CLASSES, MESSAGE_VERSIONS, SCHEMA_OF, SCHEMAS
+from protocol.messages import (
+    MAX_UNITS,
+    MESSAGE_CLASSES,
+    MESSAGE_VERSIONS,
+    SCHEMA_OF,
+    SCHEMAS,
+    TYPE_EVENT,
+)
 
 # Version of the files' layout (column naming, the derived columns), written into the Parquet
 # metadata beside each message's schema version. Bump when a column changes meaning.
@@ -115,7 +123,7 @@ def csv_columns(mtype: int) -> list[Column]:
 def json_columns(mtype: int) -> list[Column]:
     """Columns of a JSONL file's records (status, event): a vector stays one list column."""
     cols = [Column("host_time_s", "float64", "s")]
-    if MESSAGE_CLASSES[mtype].NAME == "event":
+    if mtype == TYPE_EVENT:
         cols.append(Column("source", "string", ""))
     for name, kind, count in SCHEMAS[mtype]:
         unit = "ms" if name == "t_ms" else _field_names(name, 1)[1][0]
@@ -125,36 +133,63 @@ def json_columns(mtype: int) -> list[Column]:
 
 
 def csv_row_writer(mtype: int, cls: type | None = None) -> Callable[[Any, str], str]:
-    """A function (message, host time text) -> one CSV row of the type's columns, built from the
-    schema once: the pose path runs 100 times a second, so the row is one %-format of the
-    message's fields. ``cls``: an older version of the type (default the current): the
-    columns of the fields it lacks are NaN."""
+    """A function (message, host time text) -> one CSV row of the type's columns, its parts
+    chosen from the schema once, the row one %-format. ``cls``: an older version of the type
+    (default the current): the columns of the fields it lacks are NaN."""
     cls = cls or MESSAGE_CLASSES[mtype]
     has = {name for name, _k, _c in SCHEMA_OF[cls]}
-    parts = ["ht"]
+    parts: list[Callable[[Any], tuple]] = []
     for name, kind, count in SCHEMAS[mtype]:
         if name not in has:
             assert DTYPE[kind].startswith("float"), name  # NaN needs a float column
-            parts += ["NAN"] * count
+            parts.append(partial(_constant, (float("nan"),) * count))
         elif name == "t_ms":
-            parts.append("m.t_ms / 1000.0")
+            parts.append(_time_s)
         elif count == 1:
-            parts.append(f"m.{name}")
+            parts.append(partial(_field, name))
         elif kind == "i16":
             # Raw array counts: the units the sender has, then 0 (its present bit clear).
-            parts.append(f"*m.{name}, *ZERO[len(m.{name}):{count}]")
+            parts.append(partial(_padded, name, count))
         else:
-            parts.append(f"*m.{name}")
+            parts.append(partial(_fields, name))
         if name == "q" and count == 4:
-            parts.append("*hpr(m.q)")
-    if _versioned(mtype):
-        parts.append(str(int(cls.VERSION)))  # type: ignore[attr-defined]
+            parts.append(_hpr)
+    tail = (int(cls.VERSION),) if _versioned(mtype) else ()  # type: ignore[attr-defined]
     fmt = ",".join(c.fmt for c in csv_columns(mtype)) + "\n"
-    src = f"lambda m, ht: FMT % ({', '.join(parts)},)"
-    zero = (0,) * (6 * MAX_UNITS)
-    return eval(src, {"FMT": fmt, "hpr": heading_pitch_roll_deg, "NAN": float("nan"),
-                      "ZERO": zero})
+
+    def row(m: Any, ht: str) -> str:
+        values: list[Any] = [ht]
+        for part in parts:
+            values += part(m)
+        return fmt % (*values, *tail)
+
+    return row
+
+
+def _constant(values: tuple, m: Any) -> tuple:
+    return values
+
+
+def _time_s(m: Any) -> tuple:
+    return (m.t_ms / 1000.0,)
+
+
+def _field(name: str, m: Any) -> tuple:
+    return (getattr(m, name),)
+
+
+def _fields(name: str, m: Any) -> tuple:
+    return tuple(getattr(m, name))
+
+
+def _padded(name: str, count: int, m: Any) -> tuple:
+    values = getattr(m, name)
+    return (*values, *(0,) * (count - len(values)))
+
+
+def _hpr(m: Any) -> tuple:
+    return tuple(heading_pitch_roll_deg(m.q))
 
 
 def message_version(mtype: int) -> int:
-    return int(MESSAGE_CLASSES[mtype].VERSION)
+    return int(MESSAGE_CLASSES[mtype].VERSION)  # type: ignore[attr-defined]

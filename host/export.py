@@ -166,7 +166,7 @@ def find_gaps(run: Run, period_ms: float) -> tuple[list[Gap], np.ndarray]:
     present = np.frombuffer(run.present, dtype=np.int64)
     gaps: list[Gap] = []
     dseq = np.diff(seq) % _SEQ_MOD
-    dt_ms = np.diff(np.frombuffer(run.t_ms, dtype=np.int64)) % _SEQ_MOD
+    dt_ms = np.mod(np.diff(np.frombuffer(run.t_ms, dtype=np.int64)), _SEQ_MOD)
     for i in np.flatnonzero((dseq != 1) | (dt_ms > 1.5 * period_ms)):
         lost = int(dseq[i]) - 1
         if lost > 0:
