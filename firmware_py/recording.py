@@ -27,18 +27,23 @@ from __future__ import annotations
 
 import json
 import math
-import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-UNIT_COLUMNS = ("t_s", "gx", "gy", "gz", "ax", "ay", "az")
-ODOMETER_COLUMNS = ("t_s", "distance_m")
-EXCLUSION_COLUMNS = ("t_s", "unit", "event")
-EXCLUSION_EVENTS = ("excluded", "readmitted", "rejected")
-FORMAT = "shearer-ins recording 1"
+from protocol.recording import (
+    EXCLUSION_COLUMNS,
+    EXCLUSION_EVENTS,
+    FORMAT,
+    ODOMETER_COLUMNS,
+    UNIT_COLUMNS,
+    dumps_meta,
+    write_csv,
+    write_exclusions,
+)
+
 # A step between samples longer than this many intervals at rate_hz is a gap (samples missing).
 GAP_INTERVALS = 1.5
 _KNOWN = {
@@ -138,25 +143,6 @@ class Recording:
 # --- writing --------------------------------------------------------------------------------
 
 
-def write_csv(path: Path, header: tuple[str, ...], data: np.ndarray,
-              present: np.ndarray | None = None) -> None:
-    """``%.17g`` round-trips every double exactly; one formatting call per block of rows.
-    ``present`` (rows,) bool: a row not present is its first column and empty fields."""
-    data = np.asarray(data, dtype=float)
-    n, k = data.shape
-    row = ",".join(["%.17g"] * k) + "\n"
-    with path.open("w", newline="") as fh:
-        fh.write(",".join(header) + "\n")
-        step = 100_000
-        for i in range(0, n, step):
-            block = data[i : i + step]
-            if present is None or present[i : i + step].all():
-                fh.write((row * len(block)) % tuple(block.ravel().tolist()))
-                continue
-            for r, ok in zip(block.tolist(), present[i : i + step].tolist()):
-                fh.write(row % tuple(r) if ok else f"{r[0]:.17g}" + "," * (k - 1) + "\n")
-
-
 def meta_dict(rec: Recording) -> dict[str, Any]:
     """The ``meta.json`` object of a recording (the extra keys after the format's)."""
     meta: dict[str, Any] = {
@@ -189,32 +175,18 @@ def meta_dict(rec: Recording) -> dict[str, Any]:
     return meta
 
 
-# A list json.dumps spread over lines (never inside a string: those hold no raw newline).
-_NUMBERS = re.compile(r"\[\n\s+([-+0-9.eE,\s]+?)\n\s*\]")
-
-
-def _dumps(meta: dict[str, Any]) -> str:
-    """Indented JSON with each list of plain numbers on one line (a rotation is three rows)."""
-    text = json.dumps(meta, indent=2)
-    return _NUMBERS.sub(
-        lambda m: "[" + ", ".join(x.strip() for x in m.group(1).split(",")) + "]", text
-    )
-
-
 def write(rec: Recording, directory: str | Path) -> Path:
     """Write ``rec`` into ``directory`` (created if needed): meta.json, unitK.csv, odometer.csv."""
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "meta.json").write_text(_dumps(meta_dict(rec)) + "\n")
+    (out / "meta.json").write_text(dumps_meta(meta_dict(rec)))
     for k in range(rec.n_units):
         data = np.column_stack((rec.t_s, rec.gyro_rps[k], rec.accel_mps2[k]))
         write_csv(out / f"unit{k + 1}.csv", UNIT_COLUMNS, data,
                   None if rec.present is None else rec.present[k])
     if rec.exclusions:
-        with (out / "exclusions.csv").open("w", newline="") as fh:
-            fh.write(",".join(EXCLUSION_COLUMNS) + "\n")
-            for e in rec.exclusions:
-                fh.write(f"{e.t_s!r},{e.unit + 1},{e.event}\n")
+        write_exclusions(out / "exclusions.csv",
+                         ((e.t_s, e.unit, e.event) for e in rec.exclusions))
     if rec.odometer_m is not None:
         assert rec.odometer_t_s is not None
         data = np.column_stack((rec.odometer_t_s, rec.odometer_m))

@@ -21,13 +21,12 @@ exclusions and readmissions of units (``unit-fault`` / ``unit-recovered`` events
 ``exclusions.csv`` with the samples the loop's pose frames say it left out though present
 (``rejected``), so that ``navigate`` fuses at each sample the units the service fused.
 
-Written with the standard library and numpy only: host imports protocol and nothing else of
-ours, so the few lines of CSV and JSON of the format are written here.
+The files are written by ``protocol.recording``, the one writer of the format (host imports
+protocol and nothing else of ours).
 """
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from array import array
@@ -49,12 +48,16 @@ from protocol import (
     session_chunk_index,
     units_healthy,
 )
+from protocol.recording import (
+    FORMAT,
+    ODOMETER_COLUMNS,
+    UNIT_COLUMNS,
+    dumps_meta,
+    write_csv,
+    write_exclusions,
+)
 
-FORMAT = "shearer-ins recording 1"  # docs/SIMULATION.md §5
-UNIT_HEADER = "t_s,gx,gy,gz,ax,ay,az"
-ODOMETER_HEADER = "t_s,distance_m"
 GAPS_HEADER = "kind,unit,t_start_s,t_end_s,frames"
-EXCLUSIONS_HEADER = "t_s,unit,event"
 # The monitor's events that take a unit out of the fusion and put it back (firmware_py's
 # integrity monitor; PROTOCOL.md's event kinds).
 EXCLUSION_KINDS = {"unit-fault": "excluded", "unit-recovered": "readmitted"}
@@ -225,27 +228,6 @@ def exclusion_rows(run: Run, present: np.ndarray) -> list[tuple[int, int, str]]:
     return rows
 
 
-def _rows(data: np.ndarray, present: np.ndarray | None) -> str:
-    """``%.17g`` round-trips every double exactly (the format's writer does the same); a row
-    not ``present`` is its time and empty fields (a missing sample, docs/SIMULATION.md §5)."""
-    n, k = data.shape
-    row = ",".join(["%.17g"] * k) + "\n"
-    if present is None or present.all():
-        return (row * n) % tuple(data.ravel().tolist()) if n else ""
-    empty = "," * (k - 1) + "\n"
-    return "".join(row % tuple(r) if ok else f"{r[0]:.17g}{empty}"
-                   for r, ok in zip(data.tolist(), present.tolist()))
-
-
-def _write_csv(path: Path, header: str, data: np.ndarray, present: np.ndarray | None = None
-               ) -> None:
-    with path.open("w", newline="") as fh:
-        fh.write(header + "\n")
-        for i in range(0, len(data), 100_000):
-            fh.write(_rows(data[i : i + 100_000],
-                           None if present is None else present[i : i + 100_000]))
-
-
 def samples(run: Run, units: list[dict[str, Any]]) -> tuple[np.ndarray, np.ndarray]:
     """(U, N, 3) gyro rad/s and accel m/s² of every frame, as the service had them: counts
     times the driver's per-axis factors, then the unit's calibration correction if any."""
@@ -346,23 +328,21 @@ def export(session_dir: Path, out: Path, run_number: int = 1,
         t = np.frombuffer(run.t_ms, dtype=np.int64) / 1000.0
         gyro, accel = samples(run, units)
         for k in range(run.n_units):
-            _write_csv(out / f"unit{k + 1}.csv", UNIT_HEADER,
+            write_csv(out / f"unit{k + 1}.csv", UNIT_COLUMNS,
                        np.column_stack((t, gyro[k], accel[k])), present[k])
         odo = bool(doc["odometer"].get("in_raw_frames"))
         if odo:
             dist = np.frombuffer(run.odometer, dtype=np.int64) * float(
                 doc["odometer"]["m_per_count"])
-            _write_csv(out / "odometer.csv", ODOMETER_HEADER, np.column_stack((t, dist)))
+            write_csv(out / "odometer.csv", ODOMETER_COLUMNS, np.column_stack((t, dist)))
         excl = exclusion_rows(run, present)
         if excl:
-            with (out / "exclusions.csv").open("w", newline="") as fh:
-                fh.write(EXCLUSIONS_HEADER + "\n")
-                for t_ms, unit, what in excl:
-                    fh.write(f"{t_ms / 1000.0!r},{unit + 1},{what}\n")
+            write_exclusions(out / "exclusions.csv",
+                             ((t_ms / 1000.0, unit, what) for t_ms, unit, what in excl))
         meta = meta_json(doc, rate, run, session_dir, odo)
         meta["gaps"] = n_gaps
         tmp = out / ".meta.json.tmp"
-        tmp.write_text(json.dumps(meta, indent=1) + "\n")
+        tmp.write_text(dumps_meta(meta))
         with (out / "gaps.csv").open("w", newline="") as fh:
             fh.write(GAPS_HEADER + "\n")
             for g in gaps:
