@@ -1,5 +1,6 @@
-"""The wire format shared by the Pi and the host (docs/PROTOCOL.md): messages, msgpack payloads,
-COBS + CRC-16 framing, and a streaming decoder."""
+"""The formats shared by the Pi and the host: the wire's (docs/PROTOCOL.md: messages, msgpack
+payloads, COBS + CRC-16 framing, a streaming decoder) and the recording format's writer
+(``protocol.recording``, docs/SIMULATION.md §5)."""
 
 from protocol.decoder import Decoder, DecoderStats
 from protocol.errors import EncodeError, FrameError, ProtocolError
