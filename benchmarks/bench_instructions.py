@@ -214,7 +214,8 @@ def replay(path: Path, cycles: int, marks_from: int | None = None) -> None:
     if marks_from is not None:
         array.mark_from = array._i + marks_from
     nav = getattr(svc, "navigator", None)
-    phase = getattr(svc, "_buf_n", 0)
+    runner = getattr(svc, "_runner", None)  # an older tree kept the buffer's fill itself
+    phase = runner.n if runner is not None else getattr(svc, "_buf_n", 0)
     svc.run(max_cycles=cycles)
     print(f"cycles {svc.cycles}")
     print(f"aiding {','.join(sorted(config.aiding.kinds)) or 'none'}")

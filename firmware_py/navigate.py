@@ -29,7 +29,7 @@ import csv
 import dataclasses
 import math
 import sys
-from collections.abc import Callable, Generator
+from collections.abc import Callable
 
 import numpy as np
 
@@ -268,21 +268,12 @@ def navigate(
         if e + 1 in tenths:
             say(f"forward filter: {tenths[e + 1]:3d} % ({nav.t_s:.0f} s)")
 
-    # The service's schedule (``Service._navigate_aided``): the sample that fills an interval
-    # starts its filter work, one stage per cycle from then on, so an interval completes a few
-    # cycles into the next, whose samples up to then join its stand (or not).
-    stages = _Stages(completed)
-    buf_g = np.empty((1, c, 3))
-    buf_a = np.empty((1, c, 3))
-    for e in range(n_ep):
-        lo = i0 + e * c
-        for j in range(c):
-            buf_g[0, j], buf_a[0, j] = cycles.fuse(stands)
-            stages.step()
-        stages.finish()  # more stages than an interval has cycles: all of them now
-        stages.start(nav.epoch_stages(buf_g.copy(), buf_a.copy(),
-                                      None if odo is None else odo[lo + c - 1:lo + c]))
-    stages.finish()
+    # The service's schedule (``aided.StageRunner``, one filter stage per cycle): an interval
+    # completes a few cycles into the next, whose samples up to then join its stand (or not).
+    runner = aided.StageRunner(nav, completed)
+    for i in range(i0, i0 + n_ep * c):
+        runner.push(*cycles.fuse(stands), None if odo is None else odo[i])
+    runner.finish()
     if smooth and n_ep:
         sm = smoother.smooth(nav.recorder,
                              lambda k, total: say(f"smoother: {round(100 * k / total):3d} %"))
@@ -346,28 +337,3 @@ class _Cycles:
     def end_interval(self, standing: bool) -> None:
         self.residuals.end_interval(standing)
 
-
-class _Stages:
-    """A filter interval's ``Navigator.epoch_stages``, one stage per ``step``; ``done`` gets
-    the ``EpochResult`` when the last has run."""
-
-    def __init__(self, done: Callable[[aided.EpochResult], None]) -> None:
-        self.done = done
-        self.gen: Generator[None, None, aided.EpochResult] | None = None
-
-    def start(self, gen: Generator[None, None, aided.EpochResult]) -> None:
-        self.gen = gen
-        self.step()
-
-    def step(self) -> None:
-        if self.gen is None:
-            return
-        try:
-            next(self.gen)
-        except StopIteration as stop:
-            self.gen = None
-            self.done(stop.value)
-
-    def finish(self) -> None:
-        while self.gen is not None:
-            self.step()

@@ -24,7 +24,7 @@ The error state, its units and sign convention are those of ``nav.eskf``.
 from __future__ import annotations
 
 import math
-from collections.abc import Generator, Sequence
+from collections.abc import Callable, Generator, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -357,7 +357,7 @@ class Navigator:
     ) -> Generator[None, None, EpochResult]:
         """``epoch`` in stages: a generator that does one stage of the interval's work per
         ``next`` (the integration, the propagation, the stand-still decision, each kind of
-        measurement) and returns the ``EpochResult`` (``StopIteration.value``). The service
+        measurement) and returns the ``EpochResult`` (``StopIteration.value``). ``StageRunner``
         spreads an interval's work over the loop's cycles this way; the arithmetic is
         ``epoch``'s. The arrays must stay unchanged until it returns, and the navigator's
         state is complete only then.
@@ -755,6 +755,59 @@ class Navigator:
             )
             for i in range(self.r)
         ]
+
+
+class StageRunner:
+    """The filter's schedule over a stream of fused samples, one ``push`` a cycle; the
+    service's loop and ``navigate`` (offline) both run it. The sample that fills an interval's
+    buffer starts its ``Navigator.epoch_stages`` with the first stage, each later push runs one
+    more (a whole interval's work in one 10 ms cycle would overrun a Pi 3B), so an interval
+    completes a few cycles into the next, whose samples so far are ``gyro``/``accel``
+    ``[0, :n]``; a buffer that fills with stages pending finishes them first. ``done`` gets the
+    ``EpochResult`` after the last stage; ``history`` gives the interval's integration as it
+    starts when the caller steps the samples itself (the service), else the navigator does."""
+
+    def __init__(self, nav: Navigator, done: Callable[[EpochResult], None],
+                 history: Callable[[], strapdown.NavHistory] | None = None) -> None:
+        self.nav, self.done, self.history = nav, done, history
+        self.c = nav.samples_per_epoch
+        self.gyro = np.zeros((1, self.c, 3))
+        self.accel = np.zeros((1, self.c, 3))
+        self.n = 0
+        self.stages: Generator[None, None, EpochResult] | None = None  # the pending interval's
+
+    def push(self, gyro_b: Sequence[float], accel_b: Sequence[float],
+             odometer_m: float | None = None) -> None:
+        """One cycle's fused sample (body rad/s, m/s²); ``odometer_m``, the cumulative
+        distance now, ends the interval the sample fills."""
+        n = self.n
+        self.gyro[0, n] = gyro_b
+        self.accel[0, n] = accel_b
+        self.n = n + 1
+        if self.stages is not None:
+            self.step()
+        if self.n == self.c:
+            self.finish()
+            self.n = 0
+            # The stages read the interval's samples while the buffer fills again.
+            self.stages = self.nav.epoch_stages(
+                self.gyro.copy(), self.accel.copy(),
+                None if odometer_m is None else np.array([odometer_m]),
+                None if self.history is None else self.history())
+            self.step()
+
+    def step(self) -> None:
+        if self.stages is None:
+            return
+        try:
+            next(self.stages)
+        except StopIteration as stop:
+            self.stages = None
+            self.done(stop.value)
+
+    def finish(self) -> None:
+        while self.stages is not None:
+            self.step()
 
 
 # ---------------------------------------------------------------------------------------------

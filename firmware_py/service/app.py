@@ -17,16 +17,15 @@ from the loop itself, so a stalled loop stops pinging and systemd restarts the s
 aided filter ``nav.aided.Navigator`` (one run) replaces the plain strapdown and its
 ``strapdown.zupt``. It starts from ``align_start`` over the alignment's fused samples. Each
 cycle ``_navigate`` reads the odometer, buffers the fused sample and advances the solution with
-``strapdown.step`` with the filter's bias estimates removed. A cycle that ends a filter interval
-starts ``Navigator.epoch_stages`` on the interval's samples and the odometer distance; it and
-the next cycles run one stage each (the whole interval's work in one cycle would overrun a Pi
-3B's 10 ms), and the cycle that finishes it makes the navigator's corrected interval-end state,
-advanced over the samples since with the new biases (the integration the next ``epoch``
-starts with), the solution: the filter is authoritative from then on, and the pose moves only
-by its correction. Pose frames are version 2 (the filter's σ and what aided), status frames
-carry the filter's estimates, each applied face-end fix sends a ``face-end-fix`` event, and the
-filter's exclusion of a failing odometer and its readmission (``Navigator._odometer_health``)
-an ``odometer-fault`` / ``odometer-recovered`` event.
+``strapdown.step`` with the filter's bias estimates removed; the filter's work runs one stage a
+cycle (``nav.aided.StageRunner``, the schedule ``navigate`` runs offline), and the cycle that
+finishes an interval's makes the navigator's corrected interval-end state, advanced over the
+samples since with the new biases (the integration the next ``epoch`` starts with), the
+solution: the filter is authoritative from then on, and the pose moves only by its correction.
+Pose frames are version 2 (the filter's σ and what aided), status frames carry the filter's
+estimates, each applied face-end fix sends a ``face-end-fix`` event, and the filter's exclusion
+of a failing odometer and its readmission (``Navigator._odometer_health``) an
+``odometer-fault`` / ``odometer-recovered`` event.
 """
 
 from __future__ import annotations
@@ -176,11 +175,8 @@ class Service:
         self._own_odometer = False
         self.aiding = config.to_aiding_config() if config.aiding.kinds else None
         self.navigator: Any = None  # nav.aided.Navigator once aligned, with aiding on
-        self._odo_m = 0.0  # the latest odometer distance
-        self._buf_g: Any = None  # the filter interval's fused samples, (1, C, 3)
-        self._buf_a: Any = None
-        self._buf_n = 0
-        self._stages: Any = None  # the pending interval's Navigator.epoch_stages
+        self._runner: Any = None  # nav.aided.StageRunner: the filter's schedule
+        self._cycle_ns = 0  # the cycle's time, for the events of an interval completed in it
         self._hist: list[strapdown.NavState] = []  # the loop's states since the interval began
         self._bias_g: Vec3 = (0.0, 0.0, 0.0)  # the filter's biases for the steps in between
         self._bias_a: Vec3 = (0.0, 0.0, 0.0)
@@ -562,8 +558,7 @@ class Service:
             sim_aided.turn_on_accel_sd(model, units), cfg.aiding.scale_sd)
         odo = None
         if self.odometer is not None:
-            self._odo_m = self._read_odometer()
-            odo = np.array([self._odo_m])
+            odo = np.array([self._read_odometer()])
         try:
             nav = aided.Navigator([start.state], start.cov[None], params, self.aiding,
                                   self.rate_hz, start.gyro_bias[None], start.accel_bias[None],
@@ -571,10 +566,7 @@ class Service:
         except NavError as exc:
             raise StartupError(f"aiding: {exc}") from exc
         self.navigator = nav
-        c = nav.samples_per_epoch
-        self._buf_g = np.zeros((1, c, 3))
-        self._buf_a = np.zeros((1, c, 3))
-        self._buf_n = 0
+        self._runner = aided.StageRunner(nav, self._filter_done, self._interval_history)
         self._hist = [nav.states[0]]
         self._filter_biases()
         self._interval_done()
@@ -660,40 +652,24 @@ class Service:
         return False
 
     def _navigate_aided(self, g_b: Vec3, a_b: Vec3, dt: float, now_ns: int) -> bool:
-        """Navigate with the filter (module doc): the sample into the interval's buffer and one
-        ``strapdown.step`` with the filter's biases; one stage of a pending interval's filter
-        work; a full buffer starts the next. A cycle late by k deadlines (overrun, or no unit
-        usable before) enters its sample k + 1 times, so the filter's sample clock stays the
-        loop's. Returns whether a ZUPT acted."""
+        """Navigate with the filter (module doc): one ``strapdown.step`` with the filter's
+        biases, and the sample to the filter's schedule (``nav.aided.StageRunner``). A cycle
+        late by k deadlines (overrun, or no unit usable before) enters its sample k + 1 times,
+        so the filter's sample clock stays the loop's. Returns whether a ZUPT acted."""
         from firmware_py.nav.aided import ACT_ZUPT
 
-        nav = self.navigator
+        odo = None
         if self.odometer is not None:
-            self._odo_m = self._read_odometer()
+            odo = self._read_odometer()
         self._acted = 0
         self._epoch = False
-        c = nav.samples_per_epoch
+        self._cycle_ns = now_ns
         for _ in range(max(1, round(dt * self.rate_hz))):
-            i = self._buf_n
-            self._buf_g[0, i] = g_b
-            self._buf_a[0, i] = a_b
-            self._buf_n = i + 1
             self._step(g_b, a_b)
-            if self._stages is not None:
-                self._filter_stage(now_ns)
-            if self._buf_n == c:
-                if self._stages is not None:  # more stages than an interval has cycles
-                    while self._stages is not None:
-                        self._filter_stage(now_ns)
-                self._buf_n = 0
-                # The stages read the interval's samples while the buffer fills again; the
-                # loop's own steps are the interval's integration.
-                self._stages = nav.epoch_stages(
-                    self._buf_g.copy(), self._buf_a.copy(),
-                    None if self.odometer is None else np.array([self._odo_m]),
-                    strapdown.history_of([self._hist]))
-                self._hist = [self.state]
-                self._filter_stage(now_ns)
+            try:
+                self._runner.push(g_b, a_b, odo)
+            except NavError as exc:
+                raise LoopError(f"aided filter failed: {exc}") from exc
         return bool(self._acted & ACT_ZUPT)
 
     def _step(self, g_b: Vec3, a_b: Vec3) -> None:
@@ -703,29 +679,28 @@ class Service:
             (a_b[0] - ba[0], a_b[1] - ba[1], a_b[2] - ba[2]), 1.0 / self.rate_hz)
         self._hist.append(self.state)
 
-    def _filter_stage(self, now_ns: int) -> None:
-        """One stage of the pending interval's filter work; after the last, the corrected state
-        at the interval's end is the solution, advanced over the samples since then with the
-        new biases: the integration the next interval's ``epoch`` starts with."""
+    def _interval_history(self) -> strapdown.NavHistory:
+        """The loop's own steps over the interval just filled: its integration."""
+        hist = strapdown.history_of([self._hist])
+        self._hist = [self.state]
+        return hist
+
+    def _filter_done(self, res: Any) -> None:
+        """An interval's filter work done (``nav.aided.EpochResult``): the corrected state at
+        the interval's end is the solution, advanced over the samples since then with the new
+        biases (the integration the next interval's ``epoch`` starts with)."""
         from firmware_py.nav.aided import ACT_FIX, ACT_ZUPT
 
         nav = self.navigator
-        try:
-            next(self._stages)
-            return
-        except StopIteration as done:
-            res = done.value
-        except NavError as exc:
-            raise LoopError(f"aided filter failed: {exc}") from exc
-        self._stages = None
         self.state = nav.states[0]
         self._hist = [self.state]
         # The decision comes a few cycles after the interval's end, so those cycles' samples
         # join its stand (or not): 40 ms at a stand's edge, against a 1 s stand minimum.
         self._residuals_interval(bool(res.standing[0]))
         self._filter_biases()
-        for k in range(self._buf_n):
-            self._step(tuple(self._buf_g[0, k].tolist()), tuple(self._buf_a[0, k].tolist()))
+        r = self._runner
+        for k in range(r.n):
+            self._step(tuple(r.gyro[0, k].tolist()), tuple(r.accel[0, k].tolist()))
         self._interval_done()
         acted = int(res.acted[0])
         self._acted |= acted
@@ -733,9 +708,9 @@ class Service:
         if acted & ACT_ZUPT:
             self.zupts += 1
         if acted & ACT_FIX:
-            self._send_fix_event(now_ns)
+            self._send_fix_event(self._cycle_ns)
         if nav.odometer_changed[0]:
-            self._send_odometer_event(now_ns)
+            self._send_odometer_event(self._cycle_ns)
 
     def _filter_biases(self) -> None:
         """The biases the steps of the next interval remove: the filter's, its in-run part

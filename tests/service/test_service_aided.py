@@ -46,15 +46,14 @@ class RecordingService(Service):
         a = tuple(float(self.accel_bias_b[j] + nav.ba[0][j]) for j in range(3))
         return g, a, float(nav.scale[0] + nav.slip[0])  # the drive's scale now
 
-    def _filter_stage(self, now_ns):
-        super()._filter_stage(now_ns)
-        if self._stages is None:
-            self.completed.append(self._estimates_now())
+    def _filter_done(self, res):
+        super()._filter_done(res)
+        self.completed.append(self._estimates_now())
 
     def _status_msg(self, now_ns):
         msg = super()._status_msg(now_ns)
         if self.navigator is not None and self.completed:
-            self.statuses.append((self._stages is not None, (msg.gyro_bias_rps,
+            self.statuses.append((self._runner.stages is not None, (msg.gyro_bias_rps,
                                   msg.accel_bias_mps2, msg.odometer_scale),
                                   self._estimates_now(), self.completed[-1]))
         return msg
