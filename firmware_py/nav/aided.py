@@ -16,7 +16,8 @@ for the simulator's Monte Carlo). Each filter interval (``filter_rate_hz``, defa
    configured end); moving → NHC and the odometer's distance (the residual ``odo_x`` between
    the filter's forward distance of the contact point and the odometer's, ``eskf`` state ξ);
 5. feeds the estimated errors back into the nominal state and zeroes the error state,
-   re-expressing the accelerometer bias error for the corrected attitude (``bias_reset``).
+   re-expressing the accelerometer bias error for the corrected attitude
+   (``bias_reset_rotation``).
 
 The error state, its units and sign convention are those of ``nav.eskf``.
 """
@@ -177,15 +178,10 @@ def feed_back(nom: dict[str, np.ndarray], dx: np.ndarray) -> dict[str, np.ndarra
 
 
 def bias_reset_rotation(c_bn: np.ndarray, d_eps: np.ndarray) -> np.ndarray:
-    """(R,3,3) ``exp([(Ĉᵀ dε)×])``: how ``bias_reset`` turns the bias error."""
-    return att.dcm_from_quat_array(att.quat_from_rotvec_array(
-        np.einsum("rji,rj->ri", c_bn, d_eps)))
-
-
-def bias_reset(cov: np.ndarray, c_bn: np.ndarray, d_eps: np.ndarray) -> np.ndarray:
-    """The covariance ``cov`` (R,N,N) after the feedback rotates the attitude ``c_bn`` by
-    ``−d_eps`` (R,3): the accelerometer bias error re-expressed so that its nav-axes effect
-    ``Ĉ δb_a`` is what it was, ``δb_a ← exp([(Ĉᵀ dε)×]) δb_a`` (``bias_reset_rotation``).
+    """(R,3,3) ``exp([(Ĉᵀ dε)×])``: the feedback's bias reset. After the feedback rotates the
+    attitude ``c_bn`` by ``−d_eps`` (R,3), the accelerometer bias error is re-expressed so that
+    its nav-axes effect ``Ĉ δb_a`` is what it was, ``δb_a ← exp([(Ĉᵀ dε)×]) δb_a``
+    (``rotate_bias_error`` applies it to the covariance).
 
     Why: without a rotation of the body the levelled tilt and the horizontal bias are one
     unobservable direction, ``[gⁿ×]ε = Ĉδb_a``. Exactly, a feedback changes the nav-axes
@@ -197,7 +193,8 @@ def bias_reset(cov: np.ndarray, c_bn: np.ndarray, d_eps: np.ndarray) -> np.ndarr
     estimates; Huang, Mourikis & Roumeliotis, IJRR 29(5), 2010). Re-expressed, the direction
     stays unobservable. The two forms differ by ``[dε×]δb_a``, second order.
     """
-    return rotate_bias_error(cov, bias_reset_rotation(c_bn, d_eps))
+    return att.dcm_from_quat_array(att.quat_from_rotvec_array(
+        np.einsum("rji,rj->ri", c_bn, d_eps)))
 
 
 def rotate_bias_error(cov: np.ndarray, rot: np.ndarray) -> np.ndarray:

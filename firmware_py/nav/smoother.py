@@ -93,7 +93,7 @@ class Recorder:
 
     def feedback(self, dx: np.ndarray, bias_rot: np.ndarray) -> None:
         """One update's feedback ``dx`` and the rotation it gave the accelerometer bias
-        error (``aided.bias_reset``)."""
+        error (``aided.bias_reset_rotation``)."""
         self._dx_now = self._dx_now + dx
         self._reset_now = bias_rot @ self._reset_now
 
@@ -112,7 +112,7 @@ class Recorder:
 
     def transition(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         """(Φ_k, Q_k), (R,N,N) each, as the filter computed them for interval k, followed by
-        the interval's bias reset G (``aided.bias_reset``, a linear change of the error's
+        the interval's bias reset G (``aided.bias_reset_rotation``, a linear change of the error's
         coordinates): (GΦ, GQGᵀ), so that the prior is in the posterior's coordinates."""
         x = self._trans[k]
         phi, qd = eskf.transition(x[:, 0:9].reshape(self.r, 3, 3), x[:, 9:12], x[:, 12:15],

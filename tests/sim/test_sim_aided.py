@@ -77,7 +77,7 @@ def test_reported_sigma_matches_the_errors_over_seeds() -> None:
     # the horizontal accelerometer bias stay one unobservable direction (nav.eskf) and the
     # tilt σ may not fall below what the levelling gives, the fused turn-on bias over g
     # (0.57°; measured 0.50° at the least, what the gyro's drift and its observation leave;
-    # without the feedback's bias reset, nav.aided.bias_reset, it fell to 0.33° while the
+    # without the feedback's bias reset, nav.aided.bias_reset_rotation, it fell to 0.33° while the
     # errors grew to 1°, error/σ RMS 2.8).
     model = sim_errors.get_preset("adis16448")
     level_deg = math.degrees(aided.turn_on_accel_sd(model, 4) / 9.80)

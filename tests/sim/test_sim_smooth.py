@@ -120,7 +120,7 @@ def test_the_recording_is_what_the_filter_computed(monkeypatch) -> None:
         phi, qd = rec.transition(k)
         p_pri = eskf.propagate(rec.posterior_cov(k - 1), phi, qd)
         # The recorder's transition ends with the interval's bias reset G (a rotation of the
-        # accelerometer bias block, nav.aided.bias_reset): the filter's prior turned by it.
+        # accelerometer bias block, nav.aided.bias_reset_rotation): the filter's prior turned by it.
         g = np.broadcast_to(np.eye(eskf.N_STATES), p_pri.shape).copy()
         g[:, eskf.BA, eskf.BA] = rec._reset[k].reshape(-1, 3, 3)
         np.testing.assert_allclose(np.einsum("rij,rjk->rik", g, g.transpose(0, 2, 1)),
