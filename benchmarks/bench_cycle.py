@@ -2,7 +2,7 @@
 
 Stages: the integrity monitor (``ArrayMonitor.update``, every unit healthy, baseline learned,
 health as the HAL reports it), fusion (``Fusion.fuse``, as the loop calls it), the
-strapdown step, encoding a pose frame (``encode(Pose(...))`` and the loop's ``encode_pose``),
+strapdown step, encoding a pose frame (``encode(Pose(...))``, the loop's),
 and the loop's own bookkeeping (``LoopStats.record`` and the loop's ``record_marks``). Inputs
 are the simulator's four-unit outputs of a moving scenario (``undulation``, ``adis16448``
 preset), as ``ImuSample``s; no HAL, no clock.
@@ -34,7 +34,7 @@ from firmware_py.sim import errors as sim_errors
 from firmware_py.sim import inverse, scenarios
 from hal.array import Health
 from hal.sample import ImuSample
-from protocol import ALIGNED, Pose, encode, encode_pose
+from protocol import ALIGNED, Pose, encode
 
 RATE_HZ = 100.0
 
@@ -90,10 +90,6 @@ def main() -> int:
         st = pending["state"]
         encode(Pose(ctr["i"] & 0xFFFFFFFF, 1234, st.q, st.v_enu, st.d_enu, ALIGNED | 0xF0))
 
-    def enc_fast() -> None:
-        st = pending["state"]
-        encode_pose(ctr["i"] & 0xFFFFFFFF, 1234, st.q, st.v_enu, st.d_enu, ALIGNED | 0xF0)
-
     costs = (10_000, 30_000, 15_000, 12_000, 8_000, 3_000)
 
     def record() -> None:
@@ -108,7 +104,7 @@ def main() -> int:
 
     print(f"{'stage':28s} {'median us':>9s} {'best us':>8s}")
     for name, fn in (("monitor (all healthy)", monitor), ("Fusion.fuse", fuse), ("strapdown step", nav),
-                     ("encode(Pose(...))", enc), ("encode_pose", enc_fast),
+                     ("encode(Pose(...))", enc),
                      ("LoopStats.record", record), ("LoopStats.record_marks", record_marks)):
         reps = [t / args.number * 1e6
                 for t in timeit.repeat(fn, number=args.number, repeat=args.repeats)]

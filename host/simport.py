@@ -9,7 +9,7 @@ import math
 import random
 
 from host.clock import VirtualClock
-from protocol import Status, encode, encode_pose, make_flags
+from protocol import Pose, Status, encode, make_flags
 
 _FLAGS = make_flags(aligned=True, units_healthy=0xF)
 
@@ -75,9 +75,9 @@ class SimulatedLink:
             t_ms = round(k * 1000 * dt)
             # A slow pass along the face: 0.05 m/s north with a small undulation up.
             a = 0.3 * math.sin(0.01 * k * dt)
-            out.append(encode_pose(
+            out.append(encode(Pose(
                 k, t_ms, (math.cos(a / 2), math.sin(a / 2), 0.0, 0.0), (0.0, 0.05, 0.0),
-                (0.0, 0.05 * k * dt, 0.2 * math.sin(0.001 * k * dt)), _FLAGS))  # fmt: skip
+                (0.0, 0.05 * k * dt, 0.2 * math.sin(0.001 * k * dt)), _FLAGS)))  # fmt: skip
             self.pose_sent += 1
             if self.keep_seqs:
                 self.sent_seqs.append(k)

@@ -13,7 +13,6 @@ from protocol.framing import (
     cobs_encode,
     crc16,
     encode,
-    encode_pose,
     frame_payload,
 )
 from protocol.messages import (
@@ -122,7 +121,6 @@ __all__ = [
     "cobs_encode",
     "crc16",
     "encode",
-    "encode_pose",
     "face_end_fix_event",
     "frame_payload",
     "join_session_config",

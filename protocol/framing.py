@@ -6,19 +6,14 @@ always means "end of frame" and a receiver resynchronises at the next one after 
 
 from __future__ import annotations
 
-import struct
 from binascii import crc_hqx
-from collections.abc import Sequence
 
 from protocol.errors import EncodeError, FrameError
 from protocol.messages import (
     MAX_PAYLOAD,
     POSE_PAYLOAD_LEN,
-    POSE_STRUCT,
     POSE_V2_PAYLOAD_LEN,
-    TYPE_POSE,
     Message,
-    Pose,
     pack_payload,
 )
 
@@ -125,36 +120,3 @@ def encode(msg: Message) -> bytes:
     if len(frame) > MAX_FRAME:  # pragma: no cover - MAX_PAYLOAD guarantees it
         raise EncodeError(f"frame of {len(frame)} bytes exceeds MAX_FRAME {MAX_FRAME}")
     return frame
-
-
-_pack_pose = POSE_STRUCT.pack
-
-
-def encode_pose(seq: int, t_ms: int, q: Sequence[float], v_enu: Sequence[float],
-                d_enu: Sequence[float], flags: int) -> bytes:
-    """``encode(Pose(seq, t_ms, q, v_enu, d_enu, flags))``, byte for byte, without building the
-    message (the 100 Hz loop's frame). Raises EncodeError as ``encode`` does."""
-    if len(q) == 4 and len(v_enu) == 3 and len(d_enu) == 3:
-        try:
-            payload = _pack_pose(
-                0x9F, TYPE_POSE, 1,
-                0xCE, seq, 0xCE, t_ms,
-                0xCA, q[0], 0xCA, q[1], 0xCA, q[2], 0xCA, q[3],
-                0xCA, v_enu[0], 0xCA, v_enu[1], 0xCA, v_enu[2],
-                0xCA, d_enu[0], 0xCA, d_enu[1], 0xCA, d_enu[2],
-                0xCD, flags,
-            )  # fmt: skip
-        except (struct.error, OverflowError, TypeError, IndexError):
-            pass  # the checking path names the field that does not fit
-        else:
-            # frame_payload and cobs_encode's short-input path (68 < 254 bytes), delimiter
-            # appended in place.
-            crc = crc_hqx(payload, CRC_INIT)
-            out = bytearray()
-            put = out.append
-            for chunk in (payload + bytes((crc >> 8, crc & 0xFF))).split(b"\0"):
-                put(len(chunk) + 1)
-                out += chunk
-            put(0)
-            return bytes(out)
-    return encode(Pose(seq, t_ms, q, v_enu, d_enu, flags))  # type: ignore[arg-type]

@@ -57,11 +57,11 @@ from protocol import (
     HEALTH_FAULT,
     HEALTH_OK,
     Event,
+    Pose,
     PoseV2,
     RawArray,
     Status,
     encode,
-    encode_pose,
     face_end_fix_event,
     make_flags,
     odometer_event,
@@ -765,8 +765,8 @@ class Service:
             return encode(PoseV2.from_filter(self._next_seq("pose"), self._t_ms(now_ns), st.q,
                                              st.v_enu, st.d_enu, flags, self._sigma, acted,
                                              epoch))
-        return encode_pose(self._next_seq("pose"), self._t_ms(now_ns), st.q, st.v_enu, st.d_enu,
-                           flags)
+        return encode(Pose(self._next_seq("pose"), self._t_ms(now_ns), st.q, st.v_enu,
+                           st.d_enu, flags))
 
     def _publish(self, frame: bytes, samples: Sequence[ImuSample | None], now_ns: int) -> None:
         """Publish: the pose frame to the writer; raw samples at their rate; once a second a

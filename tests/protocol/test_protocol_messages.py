@@ -211,6 +211,7 @@ def test_longest_event_fits_max_frame():
         (Pose(-1, 0, (1, 0, 0, 0), (0, 0, 0), (0, 0, 0), 0), "seq"),
         (Pose(0, 2**32, (1, 0, 0, 0), (0, 0, 0), (0, 0, 0), 0), "t_ms"),
         (Pose(0, 0, (1, 0, 0), (0, 0, 0), (0, 0, 0), 0), "q"),
+        (Pose(0, 0, (1, 0, 0, 0, 0), (0, 0, 0), (0, 0, 0), 0), "q"),
         (Pose(0, 0, (1, 0, 0, 0), (0, 0, 1e39), (0, 0, 0), 0), r"v_enu\[2\]"),
         (Pose(0, 0, (1, 0, 0, 0), (0, 0, 0), (0, 0, "x"), 0), r"d_enu\[2\]"),
         (Pose(0, 0, (1, 0, 0, 0), (0, 0, 0), (0, 0, 0), 0x10000), "flags"),
@@ -308,46 +309,3 @@ def test_the_documented_example_frame_is_what_the_encoder_sends():
     assert crc16(payload).to_bytes(2, "big") == crc
     assert encode(p) == wire
 
-
-def _pose_values(rng: random.Random):
-    def real():
-        r = rng.random()
-        if r < 0.1:
-            return rng.choice([0.0, -0.0, 1.0, -1.0, math.inf, -math.inf, math.nan, F32_MAX])
-        if r < 0.2:
-            return rng.randrange(-5, 6)  # ints are numbers too
-        return rng.uniform(-1.0, 1.0) * 10.0 ** rng.randrange(-40, 38)
-
-    seq = rng.choice([0, 1, 255, 256, U32, rng.randrange(U32 + 1)])
-    t_ms = rng.choice([0, 65536, U32, rng.randrange(U32 + 1)])
-    flags = rng.choice([0, ALIGNED | 0xF0, 0xFFFF, rng.randrange(0x10000)])
-    return (seq, t_ms, tuple(real() for _ in range(4)), tuple(real() for _ in range(3)),
-            tuple(real() for _ in range(3)), flags)
-
-
-def test_encode_pose_sends_the_bytes_encode_sends_for_the_same_pose():
-    from protocol import encode_pose
-
-    rng = random.Random(11)
-    for _ in range(3000):
-        values = _pose_values(rng)
-        assert encode_pose(*values) == encode(Pose(*values)), values
-
-
-@pytest.mark.parametrize(
-    ("values", "field"),
-    [
-        ((-1, 0, (1, 0, 0, 0), (0, 0, 0), (0, 0, 0), 0), "seq"),
-        ((0, 2**32, (1, 0, 0, 0), (0, 0, 0), (0, 0, 0), 0), "t_ms"),
-        ((0, 0, (1, 0, 0), (0, 0, 0), (0, 0, 0), 0), "q"),
-        ((0, 0, (1, 0, 0, 0, 0), (0, 0, 0), (0, 0, 0), 0), "q"),
-        ((0, 0, (1, 0, 0, 0), (0, 0, 1e39), (0, 0, 0), 0), r"v_enu\[2\]"),
-        ((0, 0, (1, 0, 0, 0), (0, 0, 0), (0, 0, "x"), 0), r"d_enu\[2\]"),
-        ((0, 0, (1, 0, 0, 0), (0, 0, 0), (0, 0, 0), 0x10000), "flags"),
-    ],
-)
-def test_encode_pose_names_the_field_that_does_not_fit(values, field):
-    from protocol import encode_pose
-
-    with pytest.raises(EncodeError, match=field):
-        encode_pose(*values)
