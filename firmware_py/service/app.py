@@ -16,12 +16,13 @@ from the loop itself, so a stalled loop stops pinging and systemd restarts the s
 **Aided** (``[aiding] kinds`` not empty; off by default, and then nothing here changes): the
 aided filter ``nav.aided.Navigator`` (one run) replaces the plain strapdown and its
 ``strapdown.zupt``. It starts from ``align_start`` over the alignment's fused samples. Each
-cycle ``_navigate`` reads the odometer, buffers the fused sample and advances the solution with
-``strapdown.step`` with the filter's bias estimates removed; the filter's work runs one stage a
-cycle (``nav.aided.StageRunner``, the schedule ``navigate`` runs offline), and the cycle that
-finishes an interval's makes the navigator's corrected interval-end state, advanced over the
-samples since with the new biases (the integration the next ``epoch`` starts with), the
-solution: the filter is authoritative from then on, and the pose moves only by its correction.
+cycle ``_navigate`` reads the odometer, advances the solution with ``strapdown.step`` with the
+filter's bias estimates removed and hands the fused sample to the filter's schedule
+(``nav.aided.StageRunner``, the one ``navigate`` runs offline: one stage a cycle), and the cycle
+that finishes an interval's work (``_filter_done``) makes the navigator's corrected
+interval-end state, advanced over the samples since with the new biases (the integration the
+next ``epoch`` starts with), the solution: the filter is authoritative from then on, and the
+pose moves only by its correction.
 Pose frames are version 2 (the filter's σ and what aided), status frames carry the filter's
 estimates, each applied face-end fix sends a ``face-end-fix`` event, and the filter's exclusion
 of a failing odometer and its readmission (``Navigator._odometer_health``) an
