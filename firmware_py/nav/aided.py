@@ -793,9 +793,7 @@ class StageRunner:
                 None if self.history is None else self.history())
             self.step()
 
-    def step(self) -> None:
-        if self.stages is None:
-            return
+    def step(self) -> None:  # with stages pending
         try:
             next(self.stages)
         except StopIteration as stop:
