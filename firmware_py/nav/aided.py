@@ -200,6 +200,28 @@ def bias_reset(cov: np.ndarray, c_bn: np.ndarray, d_eps: np.ndarray) -> np.ndarr
     return rotate_bias_error(cov, bias_reset_rotation(c_bn, d_eps))
 
 
+def tilt_turn_noise(turn: np.ndarray, c_bn: np.ndarray, level_bias_sd: float) -> np.ndarray:
+    """(R,3,3) the accelerometer bias error's variance added over an interval in which the
+    heading's variance grew by ``turn[:, 0]`` and the tilt's (E + N) by ``turn[:, 1]``
+    (rad², the propagation's growth), ``c_bn`` (R,3,3) the attitude.
+
+    Why: the levelling hides the horizontal bias b_h (1σ ``level_bias_sd``) in the tilt,
+    ``[gⁿ×]ε = Ĉδb_a``. A wander θ of the attitude error turns the estimate's axes, and
+    ``Ĉδb_a`` with them; in truth the tilt's effect ``(exp([ε×]) − I)gⁿ`` turns with it and
+    the pair stays matched, while the first-order model adds θ to ε and the two part by
+    ``θ × Ĉδb_a``, a product of two errors the linearisation drops: a heading wander moves
+    it within the horizontal, a tilt wander into the vertical. The filter then reads a
+    relation that has not changed as one that has: tilt and bias information that does not
+    exist (one MPU-6050 unit on ``longwall-pass``: the horizontal bias σ fell from 20 mg to
+    1.7 mg in 750 s, roll error/σ 3.6; docs/AIDING.md §5 "Tilt"). The feedback's share of
+    the turn is ``bias_reset``'s; this is the propagation's, its variance: the wander's
+    times b_h's (``tests/nav/test_tilt_turn.py`` checks it against exact rotations)."""
+    up = c_bn[:, 2, :]  # the nav vertical in body axes
+    vert = up[:, :, None] * up[:, None, :]
+    return level_bias_sd**2 * (turn[:, 0, None, None] * (np.eye(3) - vert)
+                               + turn[:, 1, None, None] * vert)
+
+
 def rotate_bias_error(cov: np.ndarray, rot: np.ndarray) -> np.ndarray:
     """``G P Gᵀ`` with G the identity but for the accelerometer bias block ``rot`` (R,3,3):
     only the bias rows and columns change."""
@@ -409,9 +431,15 @@ class Navigator:
                 rebase = self._odo_rebase
         phi, qd = eskf.transition(c_bn, f_n, self.v, self.lat, self.h, self.epoch_s, self.params,
                                   odo_row, rebase, self._odo_var)
-        self.cov = eskf.propagate(self.cov, phi, qd)
+        prior = eskf.propagate(self.cov, phi, qd)
+        # The heading's and the tilt's wander over the interval (their variances' growth).
+        turn = np.maximum(np.stack(
+            (prior[:, 8, 8] - self.cov[:, 8, 8],
+             prior[:, 6, 6] + prior[:, 7, 7] - self.cov[:, 6, 6] - self.cov[:, 7, 7]), -1), 0.0)
+        prior[:, eskf.BA, eskf.BA] += tilt_turn_noise(turn, c_bn, self.params.level_bias_sd)
+        self.cov = prior
         if self.recorder is not None:
-            self.recorder.prior(c_bn, f_n, self.v, self.lat, self.h, odo_row, rebase)
+            self.recorder.prior(c_bn, f_n, self.v, self.lat, self.h, odo_row, rebase, turn)
         yield
 
         # The contact point's forward speed at every sample of the interval (trapezoid mean).

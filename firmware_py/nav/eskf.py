@@ -127,10 +127,13 @@ class FilterParams:
     # odometer: 0.5 % wandering over a minute).
     odo_slip_sigma: float = ODO_SLIP_SIGMA  # fraction
     odo_slip_tau_s: float = ODO_SLIP_TAU_S
+    # 1σ of the horizontal accelerometer bias the levelling hid in the tilt (m/s²): the
+    # heading error's wander turns it (``aided.tilt_turn_noise``).
+    level_bias_sd: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("gyro_noise", "accel_noise", "gyro_bias_sigma", "accel_bias_rw",
-                     "odo_scale_rw", "odo_slip_sigma"):
+                     "odo_scale_rw", "odo_slip_sigma", "level_bias_sd"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0):
                 raise NavInputError(f"filter {name}: {v!r}, must be finite and ≥ 0")

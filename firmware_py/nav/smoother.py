@@ -6,8 +6,9 @@ feeding the estimate into the nominal state, so the smoother works on the errors
 truth, ``nav.eskf``). Per filter interval k the ``Recorder`` keeps
 
 * the inputs of ``eskf.transition`` (the propagated nominal: Ĉ, fⁿ, v, latitude, height, the
-  odometer residual's row of F and whether it restarted), from which Φ_k and Q_k are computed
-  again here, exactly as the filter did;
+  odometer residual's row of F and whether it restarted) and the attitude's wander
+  (``aided.tilt_turn_noise``), from which Φ_k and Q_k are computed again here, exactly as
+  the filter did;
 * the posterior covariance P⁺_k after all of the interval's updates (upper triangle);
 * the interval's feedback Δ_k, the sum of the corrections its sequential updates fed back.
   With feedback between them, sequential updates equal one combined update whose estimate is
@@ -61,7 +62,7 @@ class Recorder:
     """What the smoother needs of each filter interval of a ``Navigator`` (module doc).
 
     Set ``navigator.recorder = Recorder(navigator)`` before the first interval; the navigator
-    then calls ``prior``, ``feedback`` and ``posterior`` every interval. About 2.7 kB (343
+    then calls ``prior``, ``feedback`` and ``posterior`` every interval. About 2.7 kB (345
     numbers) per run and interval (a 62-minute pass at 2 Hz: 21 MB per run).
     """
 
@@ -81,13 +82,15 @@ class Recorder:
 
     def prior(self, c_bn: np.ndarray, f_n: np.ndarray, v: np.ndarray, lat: np.ndarray,
               h: np.ndarray, odo_row: np.ndarray | None = None,
-              odo_rebase: np.ndarray | None = None) -> None:
-        """The interval's ``eskf.transition`` inputs; starts the interval's feedback sum."""
+              odo_rebase: np.ndarray | None = None, turn: np.ndarray | None = None) -> None:
+        """The interval's ``eskf.transition`` inputs and the heading variance's growth
+        ``turn`` (``aided.tilt_turn_noise``); starts the interval's feedback sum."""
         row = np.zeros((self.r, N)) if odo_row is None else odo_row
         reb = np.zeros(self.r) if odo_rebase is None else odo_rebase.astype(float)
+        trn = np.zeros((self.r, 2)) if turn is None else turn
         self._trans.append(np.concatenate(
-            (c_bn.reshape(self.r, 9), f_n, v, lat[:, None], h[:, None], row, reb[:, None]),
-            axis=1))
+            (c_bn.reshape(self.r, 9), f_n, v, lat[:, None], h[:, None], row, reb[:, None],
+             trn), axis=1))
         self._dx_now = np.zeros((self.r, N))
         self._reset_now = np.broadcast_to(np.eye(3), (self.r, 3, 3)).copy()
 
@@ -118,6 +121,8 @@ class Recorder:
         phi, qd = eskf.transition(x[:, 0:9].reshape(self.r, 3, 3), x[:, 9:12], x[:, 12:15],
                                   x[:, 15], x[:, 16], self.epoch_s, self.params,
                                   x[:, 17:17 + N], x[:, 17 + N] > 0.5, self.odo_var)
+        qd[:, eskf.BA, eskf.BA] += aided.tilt_turn_noise(
+            x[:, 18 + N:20 + N], x[:, 0:9].reshape(self.r, 3, 3), self.params.level_bias_sd)
         g = np.broadcast_to(np.eye(N), phi.shape).copy()
         g[:, eskf.BA, eskf.BA] = self._reset[k].reshape(self.r, 3, 3)
         return g @ phi, g @ qd @ g.transpose(0, 2, 1)

@@ -62,6 +62,7 @@ def filter_params(
         accel_bias_rw=a.instability_sigma * math.sqrt(2.0 / a.instability_tau_s)
         / math.sqrt(units),
         gate_prob=gate_prob,
+        level_bias_sd=turn_on_accel_sd(model, units),
     )
 
 
