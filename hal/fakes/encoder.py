@@ -98,7 +98,11 @@ def faulted_distance(t_s: Sequence[float], distance_m: Sequence[float],
                 if kind == "slip":
                     lost = float(value or 0.0) * (out[i] - base)
                 else:
+                    # The held count itself: out[i] − (out[i] − base) differs from base by
+                    # an ulp, which reads as counts from a dead encoder.
                     lost = out[i] - base
+                    out[i] = base
+                    continue
             out[i] -= lost
     return out
 

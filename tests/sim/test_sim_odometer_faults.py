@@ -5,6 +5,8 @@ on the odometer series as the bench's emulated encoder applies them."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -37,6 +39,14 @@ def test_faulted_distance_closed_form() -> None:
     assert faulted_distance(t, d, [("slip", 1.0, 3.0, 0.5)]) == [0, 0.5, 1, 2, 3, 4]
     assert faulted_distance(t, d, [("dead", 3.0, None, None)]) == [0, 1, 2, 2, 2, 2]
     assert faulted_distance(t, d, [("jump", 4.0, None, 0.25)])[3:] == [3, 4.25, 5.25]
+    # A dead or stuck encoder holds its count exactly, in floating point too: a held value
+    # an ulp off reads as counts (a dead odometer was readmitted that way).
+    t = [0.01 * k for k in range(200)]
+    d = [math.floor(0.05 * x / 0.001) * 0.001 for x in t]  # whole counts, as the model reads
+    for kind in ("dead", "stuck"):
+        out = faulted_distance(t, d, [(kind, 0.5, 1.5 if kind == "stuck" else None, None)])
+        held = out[50:150] if kind == "stuck" else out[50:]
+        assert held == [d[49]] * len(held), kind
 
 
 def test_a_healthy_odometer_is_never_excluded() -> None:
