@@ -16,7 +16,9 @@ for the simulator's Monte Carlo). Each filter interval (``filter_rate_hz``, defa
    configured end); moving → NHC and the odometer's distance (the residual ``odo_x`` between
    the filter's forward distance of the contact point and the odometer's, ``eskf`` state ξ);
 5. feeds the estimated errors back into the nominal state and zeroes the error state,
-   re-expressing the accelerometer bias error for the corrected attitude (``bias_reset``).
+   re-expressing the accelerometer bias error for the corrected attitude (``bias_reset``)
+   and turning the velocity error that is left with the nominal velocity
+   (``velocity_reset_rotation``).
 
 The error state, its units and sign convention are those of ``nav.eskf``.
 """
@@ -203,9 +205,32 @@ def bias_reset(cov: np.ndarray, c_bn: np.ndarray, d_eps: np.ndarray) -> np.ndarr
 def rotate_bias_error(cov: np.ndarray, rot: np.ndarray) -> np.ndarray:
     """``G P Gᵀ`` with G the identity but for the accelerometer bias block ``rot`` (R,3,3):
     only the bias rows and columns change."""
+    return rotate_error(cov, eskf.BA, rot)
+
+
+def velocity_reset_rotation(d_eps: np.ndarray) -> np.ndarray:
+    """(R,3,3) ``exp(−[dε×])``: how the feedback of an attitude correction ``d_eps`` (R,3)
+    turns the velocity error that is left.
+
+    Exactly: with ``Ĉ' = exp(−[dε×])Ĉ`` and ``v̂' = exp(−[dε×])(v̂ − dξ_v)`` (``feed_back``),
+    ``ξ_v' = v̂' − Ĉ'Cᵀv = exp(−[dε×])(ξ_v − dξ_v)``: the error the update did not know is
+    rotated with the nominal. Nothing while the velocity's σ is a few mm/s in every axis;
+    with the odometer excluded ξ_v's forward σ grows to metres per second while the NHC
+    holds the other two to mm/s, and each tilt or heading correction turns σ_fwd·|dε| of the
+    forward uncertainty into them. Without the rotation the filter believed the NHC's axes
+    known, the NHC read them as forward-velocity information, and a 130 s outage ended 3.4σ
+    off along the face (RMS over 100 seeds; docs/AIDING.md §5). The attitude's own reset,
+    ``ε' ≈ (I − ½[dε×])(ε − dε)``, is left out: it turns a σ of milliradians by ``|dε|``.
+    """
+    return att.dcm_from_quat_array(att.quat_from_rotvec_array(-d_eps))
+
+
+def rotate_error(cov: np.ndarray, block: slice, rot: np.ndarray) -> np.ndarray:
+    """``G P Gᵀ`` with G the identity but for the 3×3 block ``block`` of the error state,
+    ``rot`` (R,3,3): only that block's rows and columns change."""
     out = cov.copy()
-    out[:, eskf.BA, :] = rot @ out[:, eskf.BA, :]
-    out[:, :, eskf.BA] = out[:, :, eskf.BA] @ rot.transpose(0, 2, 1)
+    out[:, block, :] = rot @ out[:, block, :]
+    out[:, :, block] = out[:, :, block] @ rot.transpose(0, 2, 1)
     return out
 
 
@@ -465,8 +490,7 @@ class Navigator:
             c_bn, _, omega_nb = self._body_rates(w_raw)
             m = aiding.nonholonomic(self.v, c_bn, omega_nb, np.asarray(cfg.nhc_lever_m, float),
                                     cfg.nhc_sd_mps)
-            acted |= ACT_NHC * self._apply("nhc", m.z, m.h, m.var + self._nhc_second_order(c_bn),
-                                           moving)
+            acted |= ACT_NHC * self._apply("nhc", m.z, m.h, m.var, moving)
             yield
         if "odometer" in cfg.kinds and step is not None:
             applied = np.zeros(r, dtype=bool)
@@ -653,21 +677,6 @@ class Navigator:
                 self.cov[:, i, i] += np.where(back, np.maximum(v0 - self.cov[:, i, i], 0.0), 0.0)
         return self.odometer_ok & ~bad
 
-    def _nhc_second_order(self, c_bn: np.ndarray) -> np.ndarray:
-        """(R, 2) variance of what the first-order model leaves out where the NHC reads it:
-        the product of the forward-speed error and the attitude error, ``σ²_v,fwd σ²_ε``
-        about body z (sideways) and x (up). The NHC itself is exact in ξ_v (``nav.eskf``),
-        but the dynamics turn the gyro bias into velocity through the *estimated* speed,
-        ``−[v̂×]Ĉδb_g``, and drop ``(Ĉδb_g)×δv``: the attitude drift since the speed became
-        uncertain times that speed error, which the NHC then reads as attitude. Negligible
-        while the odometer holds the speed (ξ_v's forward part is δv's); without it
-        (excluded) the speed error grows to the order of the speed (measured on a dead
-        odometer, 130 s: 1.6–8.8σ along the face without this term, 0.9–4.7σ with it)."""
-        c_nb = c_bn.transpose(0, 2, 1)
-        p_v = c_nb @ self.cov[:, eskf.VEL, eskf.VEL] @ c_bn
-        p_e = c_nb @ self.cov[:, eskf.ATT, eskf.ATT] @ c_bn
-        return p_v[:, 1, 1, None] * np.stack((p_e[:, 2, 2], p_e[:, 0, 0]), -1)
-
     def _odometer_step(
         self, step: np.ndarray, trusted: np.ndarray, w_raw: np.ndarray, v_fwd_mean: np.ndarray,
         v_fwd_end: np.ndarray,
@@ -732,9 +741,10 @@ class Navigator:
     def _feedback(self, dx: np.ndarray) -> None:
         """Correct the nominal state by the estimated errors (estimate minus truth)."""
         rot = bias_reset_rotation(att.dcm_from_quat_array(self.q), dx[:, eskf.ATT])
+        v_rot = velocity_reset_rotation(dx[:, eskf.ATT])
         if self.recorder is not None:
-            self.recorder.feedback(dx, rot)
-        self.cov = rotate_bias_error(self.cov, rot)
+            self.recorder.feedback(dx, rot, v_rot)
+        self.cov = rotate_error(rotate_bias_error(self.cov, rot), eskf.VEL, v_rot)
         for k, x in feed_back({k: getattr(self, k) for k in NOMINAL_KEYS}, dx).items():
             setattr(self, k, x)
 

@@ -61,7 +61,7 @@ class Recorder:
     """What the smoother needs of each filter interval of a ``Navigator`` (module doc).
 
     Set ``navigator.recorder = Recorder(navigator)`` before the first interval; the navigator
-    then calls ``prior``, ``feedback`` and ``posterior`` every interval. About 2.7 kB (343
+    then calls ``prior``, ``feedback`` and ``posterior`` every interval. About 2.8 kB (352
     numbers) per run and interval (a 62-minute pass at 2 Hz: 21 MB per run).
     """
 
@@ -78,6 +78,8 @@ class Recorder:
         self._dx_now = np.zeros((self.r, N))
         self._reset: list[np.ndarray] = []
         self._reset_now = np.broadcast_to(np.eye(3), (self.r, 3, 3)).copy()
+        self._v_reset: list[np.ndarray] = []
+        self._v_reset_now = self._reset_now.copy()
 
     def prior(self, c_bn: np.ndarray, f_n: np.ndarray, v: np.ndarray, lat: np.ndarray,
               h: np.ndarray, odo_row: np.ndarray | None = None,
@@ -90,12 +92,15 @@ class Recorder:
             axis=1))
         self._dx_now = np.zeros((self.r, N))
         self._reset_now = np.broadcast_to(np.eye(3), (self.r, 3, 3)).copy()
+        self._v_reset_now = self._reset_now.copy()
 
-    def feedback(self, dx: np.ndarray, bias_rot: np.ndarray) -> None:
-        """One update's feedback ``dx`` and the rotation it gave the accelerometer bias
-        error (``aided.bias_reset``)."""
+    def feedback(self, dx: np.ndarray, bias_rot: np.ndarray, vel_rot: np.ndarray) -> None:
+        """One update's feedback ``dx`` and the rotations it gave the accelerometer bias
+        error (``aided.bias_reset``) and the velocity error
+        (``aided.velocity_reset_rotation``)."""
         self._dx_now = self._dx_now + dx
         self._reset_now = bias_rot @ self._reset_now
+        self._v_reset_now = vel_rot @ self._v_reset_now
 
     def posterior(self, nav: aided.Navigator) -> None:
         """The interval's end: P⁺, the summed feedback and the nominal state after it."""
@@ -103,6 +108,7 @@ class Recorder:
         self._cov.append(pack_sym(nav.cov))
         self._dx.append(self._dx_now)
         self._reset.append(self._reset_now.reshape(self.r, 9))
+        self._v_reset.append(self._v_reset_now.reshape(self.r, 9))
         self._nom.append(np.concatenate(
             [np.asarray(getattr(nav, k), dtype=float).reshape(self.r, w) for k, w in NOMINAL],
             axis=1))
@@ -112,14 +118,16 @@ class Recorder:
 
     def transition(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         """(Φ_k, Q_k), (R,N,N) each, as the filter computed them for interval k, followed by
-        the interval's bias reset G (``aided.bias_reset``, a linear change of the error's
-        coordinates): (GΦ, GQGᵀ), so that the prior is in the posterior's coordinates."""
+        the interval's reset G (``aided.bias_reset`` and ``aided.velocity_reset_rotation``,
+        a linear change of the error's coordinates): (GΦ, GQGᵀ), so that the prior is in
+        the posterior's coordinates."""
         x = self._trans[k]
         phi, qd = eskf.transition(x[:, 0:9].reshape(self.r, 3, 3), x[:, 9:12], x[:, 12:15],
                                   x[:, 15], x[:, 16], self.epoch_s, self.params,
                                   x[:, 17:17 + N], x[:, 17 + N] > 0.5, self.odo_var)
         g = np.broadcast_to(np.eye(N), phi.shape).copy()
         g[:, eskf.BA, eskf.BA] = self._reset[k].reshape(self.r, 3, 3)
+        g[:, eskf.VEL, eskf.VEL] = self._v_reset[k].reshape(self.r, 3, 3)
         return g @ phi, g @ qd @ g.transpose(0, 2, 1)
 
     def posterior_cov(self, k: int) -> np.ndarray:

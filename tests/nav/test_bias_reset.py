@@ -61,3 +61,34 @@ def test_a_tilt_feedback_leaves_the_levelled_direction_unobservable() -> None:
     # A rotation of the bias error only: its size and the tilt's σ are what they were.
     assert np.trace(reset[eskf.BA, eskf.BA]) == pytest.approx(np.trace(start.cov[eskf.BA, eskf.BA]))
     np.testing.assert_array_equal(reset[eskf.ATT, eskf.ATT], start.cov[eskf.ATT, eskf.ATT])
+
+
+def test_the_feedback_turns_the_velocity_error_left_exactly() -> None:
+    # Truth and estimate 3° and 0.7 m/s apart; an update corrects part of it (dε, dξ_v). From
+    # the definitions (nav.eskf), ξ_v = v̂ − ĈCᵀv before and after the feedback: what is left
+    # is the error less the correction, turned by exp(−[dε×]) (velocity_reset_rotation).
+    c = np.asarray(att.dcm_from_quat(att.quat_from_angles(*np.radians([40.0, 3.0, -2.0]))))
+    v = np.array([0.03, 0.05, 0.001])
+    q_hat = att.quat_mul(att.quat_from_rotvec(tuple(np.radians([1.5, -2.0, 1.8]))),
+                         att.quat_from_angles(*np.radians([40.0, 3.0, -2.0])))
+    v_hat = v + np.array([0.4, -0.5, 0.2])
+
+    def xi(q: tuple, vh: np.ndarray) -> np.ndarray:
+        return vh - np.asarray(att.dcm_from_quat(q)) @ c.T @ v
+
+    dx = np.zeros((1, eskf.N_STATES))
+    dx[0, eskf.ATT] = np.radians([0.8, -1.1, 0.6])
+    dx[0, eskf.VEL] = [0.1, -0.3, 0.05]
+    nom = {k: np.zeros((1, 3)) for k in ("d", "bg", "mg", "ba")}
+    nom.update(lat=np.array([math.radians(35.0)]), lon=np.zeros(1), h=np.zeros(1),
+               q=np.array([q_hat]), v=v_hat[None], scale=np.zeros(1), slip=np.zeros(1),
+               odo_x=np.zeros(1))
+    out = aided.feed_back(nom, dx)
+    left = xi(tuple(out["q"][0]), out["v"][0])
+    rot = aided.velocity_reset_rotation(dx[:, eskf.ATT])[0]
+    np.testing.assert_allclose(left, rot @ (xi(q_hat, v_hat) - dx[0, eskf.VEL]), atol=1e-12)
+    # ... which the covariance follows: G P Gᵀ with G's velocity block that rotation.
+    p = np.diag(np.arange(1.0, eskf.N_STATES + 1.0))[None]
+    turned = aided.rotate_error(p, eskf.VEL, rot[None])[0]
+    np.testing.assert_allclose(turned[eskf.VEL, eskf.VEL], rot @ p[0, eskf.VEL, eskf.VEL] @ rot.T)
+    np.testing.assert_array_equal(turned[eskf.ATT, eskf.ATT], p[0, eskf.ATT, eskf.ATT])

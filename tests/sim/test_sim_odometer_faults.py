@@ -80,6 +80,25 @@ def test_stuck_odometer_excluded_sigma_grows_and_readmitted(monkeypatch) -> None
     assert np.all(np.abs(e[out, 9]) < 3.0 * along_sd[out])  # and bounds the error
 
 
+def test_an_outage_sigma_is_believable_over_seeds() -> None:
+    # 130 s with the odometer dead, 12 seeds: the RMS over seeds of the along-face error / σ
+    # at the outage's end (a max over time of a random process is not expected ≤ 1). Without
+    # the feedback's velocity reset (nav.aided.velocity_reset_rotation) it was 4.3 (2.0 with
+    # the NHC's variance inflated by σ²_v,fwd σ²_ε), now 1.2 (over 100 seeds 0.96).
+    res = aided.run("straight", "adis16448", runs=12, kinds=KINDS, static_lead_s=LEAD_S,
+                    solutions=("differential",), workers=1,
+                    odometer_faults=(("dead", 100.0, None, None),))
+    t = res.t_s
+    assert not res.odometer_ok["differential"][:, -1].any()
+    e, s = res.err["differential"][..., 9], res.sigma["differential"][..., 9]
+    i_out = np.searchsorted(t, 100.0)
+    assert np.all(s[:, -1] > 300.0 * s[:, i_out])  # the σ grows while it is out
+    for tt in (160.0, t[-1]):
+        j = np.searchsorted(t, tt)
+        rms = float(np.sqrt(np.mean((e[:, j] / s[:, j]) ** 2)))
+        assert 0.6 <= rms <= 1.5, (tt, rms)
+
+
 def test_dead_odometer_stays_excluded() -> None:
     res = _run((("dead", 100.0, None, None),))
     ch = _changes(res)

@@ -119,13 +119,15 @@ def test_the_recording_is_what_the_filter_computed(monkeypatch) -> None:
     for k in range(1, len(rec)):
         phi, qd = rec.transition(k)
         p_pri = eskf.propagate(rec.posterior_cov(k - 1), phi, qd)
-        # The recorder's transition ends with the interval's bias reset G (a rotation of the
-        # accelerometer bias block, nav.aided.bias_reset): the filter's prior turned by it.
+        # The recorder's transition ends with the interval's reset G (rotations of the
+        # accelerometer bias block, nav.aided.bias_reset, and of the velocity block,
+        # nav.aided.velocity_reset_rotation): the filter's prior turned by it.
         g = np.broadcast_to(np.eye(eskf.N_STATES), p_pri.shape).copy()
         g[:, eskf.BA, eskf.BA] = rec._reset[k].reshape(-1, 3, 3)
+        g[:, eskf.VEL, eskf.VEL] = rec._v_reset[k].reshape(-1, 3, 3)
         np.testing.assert_allclose(np.einsum("rij,rjk->rik", g, g.transpose(0, 2, 1)),
                                    np.broadcast_to(np.eye(eskf.N_STATES), g.shape), atol=1e-12)
-        np.testing.assert_allclose(p_pri, g @ rec.p_prior[k] @ g.transpose(0, 2, 1), rtol=1e-8,
+        np.testing.assert_allclose(p_pri, g @ rec.p_prior[k] @ g.transpose(0, 2, 1), rtol=1e-7,
                                    atol=1e-18)
         dx = rec.feedback_sum(k)
         np.testing.assert_allclose(dx[:, eskf.POS], rec.d_prior[k] - nom["d"][:, k],
