@@ -1,6 +1,8 @@
 """The aided filter against a failing odometer, offline (``sim.aided`` with the faults the
 bench's emulated encoder applies): per fault and seed, when it was excluded and readmitted,
-how the along-face 1σ grew while it was out, and the largest |along-face error| / σ then.
+how the along-face 1σ grew while it was out, and the largest |along-face error| / σ then;
+then the consistency figure, the RMS over seeds of error / σ at fixed times into the outage
+(``--at``) and at its end (a max over time of a random process is not expected to be ≤ 1).
 
     python3 benchmarks/bench_odometer_faults.py                     # straight, 5 seeds
     python3 benchmarks/bench_odometer_faults.py --scenario longwall-pass --seeds 2 \
@@ -41,6 +43,8 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--lead-s", type=float, default=30.0)
     ap.add_argument("--fault", action="append", default=[])
+    ap.add_argument("--at", default="10,30,60,130",
+                    help="s into the outage for the RMS table (comma-separated)")
     args = ap.parse_args()
     print(machine_info.describe())
     kinds = frozenset(args.aiding.split(","))
@@ -73,6 +77,32 @@ def main() -> None:
                   f"{(t[i1] - (fault[2] or fault[1])) if back.size else float('nan'):>+12.1f} "
                   f"{sd[k, max(i0 - 1, 0)]:>12.3f} {sd[k, sel].max():>11.3f} "
                   f"{ratio[sel].max():>15.2f} {ratio.max():>15.2f}")
+        _rms_table(res, fault, [float(x) for x in args.at.split(",")])
+
+
+# (name, column of sim.aided's err/sigma)
+_RMS_COLUMNS = (("along", 9), ("across", 10), ("height", 8), ("heading", 0), ("pitch", 1),
+                ("roll", 2))
+
+
+def _rms_table(res: aided.AidedResult, fault: tuple, at: list[float]) -> None:
+    """RMS over seeds of error / σ at ``at`` s after the (median) exclusion and at the
+    outage's end (the fault's end, else the run's)."""
+    t = res.t_s
+    ok = res.odometer_ok["differential"]
+    out = [np.flatnonzero(~ok[k]) for k in range(len(ok))]
+    t_out = [t[o[0]] for o in out if o.size]
+    if not t_out:
+        return
+    t0 = float(np.median(t_out))
+    end = fault[2] if fault[2] is not None else float(t[-1])
+    z = res.err["differential"] / res.sigma["differential"]
+    print(f"RMS over seeds of error/σ, s after the exclusion at {t0:.1f} s")
+    print(f"{'s':>6} " + " ".join(f"{n:>8}" for n, _ in _RMS_COLUMNS))
+    for tt in [x for x in at if t0 + x < end] + [end - t0]:
+        j = int(np.argmin(np.abs(t - (t0 + tt))))
+        r = np.sqrt(np.mean(z[:, j] ** 2, axis=0))
+        print(f"{t[j] - t0:>6.1f} " + " ".join(f"{r[i]:>8.2f}" for _, i in _RMS_COLUMNS))
 
 
 if __name__ == "__main__":
