@@ -5,6 +5,8 @@ on the odometer series as the bench's emulated encoder applies them."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -37,6 +39,14 @@ def test_faulted_distance_closed_form() -> None:
     assert faulted_distance(t, d, [("slip", 1.0, 3.0, 0.5)]) == [0, 0.5, 1, 2, 3, 4]
     assert faulted_distance(t, d, [("dead", 3.0, None, None)]) == [0, 1, 2, 2, 2, 2]
     assert faulted_distance(t, d, [("jump", 4.0, None, 0.25)])[3:] == [3, 4.25, 5.25]
+    # A dead or stuck encoder holds its count exactly, in floating point too: a held value
+    # an ulp off reads as counts (a dead odometer was readmitted that way).
+    t = [0.01 * k for k in range(200)]
+    d = [math.floor(0.05 * x / 0.001) * 0.001 for x in t]  # whole counts, as the model reads
+    for kind in ("dead", "stuck"):
+        out = faulted_distance(t, d, [(kind, 0.5, 1.5 if kind == "stuck" else None, None)])
+        held = out[50:150] if kind == "stuck" else out[50:]
+        assert held == [d[49]] * len(held), kind
 
 
 def test_a_healthy_odometer_is_never_excluded() -> None:
@@ -68,6 +78,25 @@ def test_stuck_odometer_excluded_sigma_grows_and_readmitted(monkeypatch) -> None
     along_sd = s[:, 9]
     assert along_sd[out].max() > 3.0 * along_sd[np.searchsorted(t, 79.0)]  # σ grows while out
     assert np.all(np.abs(e[out, 9]) < 3.0 * along_sd[out])  # and bounds the error
+
+
+def test_an_outage_sigma_is_believable_over_seeds() -> None:
+    # 130 s with the odometer dead, 12 seeds: the RMS over seeds of the along-face error / σ
+    # at the outage's end (a max over time of a random process is not expected ≤ 1). Without
+    # the feedback's velocity reset (nav.aided.velocity_reset_rotation) it was 4.3 (2.0 with
+    # the NHC's variance inflated by σ²_v,fwd σ²_ε), now 1.2 (over 100 seeds 0.96).
+    res = aided.run("straight", "adis16448", runs=12, kinds=KINDS, static_lead_s=LEAD_S,
+                    solutions=("differential",), workers=1,
+                    odometer_faults=(("dead", 100.0, None, None),))
+    t = res.t_s
+    assert not res.odometer_ok["differential"][:, -1].any()
+    e, s = res.err["differential"][..., 9], res.sigma["differential"][..., 9]
+    i_out = np.searchsorted(t, 100.0)
+    assert np.all(s[:, -1] > 300.0 * s[:, i_out])  # the σ grows while it is out
+    for tt in (160.0, t[-1]):
+        j = np.searchsorted(t, tt)
+        rms = float(np.sqrt(np.mean((e[:, j] / s[:, j]) ** 2)))
+        assert 0.6 <= rms <= 1.5, (tt, rms)
 
 
 def test_dead_odometer_stays_excluded() -> None:
