@@ -66,8 +66,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--align-s", type=float, default=None, metavar="S",
                         help="stand-still at the start used for levelling (default: the "
                         "session's alignment, else 10 s)")
-    parser.add_argument("--nhc-sd", type=float, default=None,
-                        metavar="M/S", help="sd of the no-sideways-motion constraint")
+    parser.add_argument("--nhc-wobble", type=float, default=None, metavar="M",
+                        help="1σ of the rack contact point's lateral and vertical deviation "
+                        "from the rack's line, the NHC residuals' noise (default: the "
+                        f"session's, else {aided.AidingConfig.nhc_wobble_m:g})")
     parser.add_argument("--odometer-sd", type=float, default=None, metavar="M/S",
                         help="sd of the odometer's speed over one filter interval (its health "
                         "tests)")
@@ -92,7 +94,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 DEFAULTS = {"aiding": "zupt,nhc,odometer,fixes", "errors": "adis16448", "align_s": 10.0,
-            "nhc_sd": aided.AidingConfig.nhc_sd_mps, "odometer_sd": 0.01, "scale_sd": 0.01,
+            "nhc_wobble": aided.AidingConfig.nhc_wobble_m, "odometer_sd": 0.01, "scale_sd": 0.01,
             "odometer_noise": aided.AidingConfig.odometer_noise_m,
             "slip_sd": eskf.ODO_SLIP_SIGMA, "slip_tau": eskf.ODO_SLIP_TAU_S}
 
@@ -101,6 +103,10 @@ def _settle(args: argparse.Namespace, meta: dict) -> None:
     """Fill the options not given: from an exported session's ``navigate`` settings (the
     service's), else DEFAULTS."""
     session = meta.get("navigate") if isinstance(meta.get("navigate"), dict) else {}
+    if "nhc_sd" in session and args.nhc_wobble is None:
+        # A session of the velocity NHC: its sd has no meaning for the position residual.
+        raise ValueError("meta.json navigate.nhc_sd: the NHC is a position residual now; "
+                         "give --nhc-wobble M (the rack's wobble, docs/SIMULATION.md)")
     for key, default in DEFAULTS.items():
         if getattr(args, key) is None:
             v = session.get(key, default)
@@ -119,7 +125,10 @@ def run(args: argparse.Namespace) -> int:
         rec = recording.read(args.directory)
     except recording.RecordingError as exc:
         return _usage(str(exc))
-    _settle(args, rec.extra)
+    try:
+        _settle(args, rec.extra)
+    except ValueError as exc:
+        return _usage(str(exc))
     try:
         kinds = aided.parse_kinds(args.aiding)
     except NavError as exc:
@@ -127,7 +136,7 @@ def run(args: argparse.Namespace) -> int:
     if args.errors not in sim_errors.PRESETS:
         return _usage(f"--errors: unknown preset {args.errors!r} "
                       f"(choose from: {', '.join(sim_errors.PRESETS)})")
-    for opt, v in (("--align-s", args.align_s), ("--nhc-sd", args.nhc_sd),
+    for opt, v in (("--align-s", args.align_s), ("--nhc-wobble", args.nhc_wobble),
                    ("--odometer-sd", args.odometer_sd), ("--scale-sd", args.scale_sd),
                    ("--odometer-noise", args.odometer_noise), ("--slip-tau", args.slip_tau)):
         if not (math.isfinite(v) and v > 0):
@@ -142,7 +151,7 @@ def run(args: argparse.Namespace) -> int:
     if out is None:
         return 1
     try:
-        traj = navigate(rec, kinds, args.errors, args.align_s, args.nhc_sd, args.odometer_sd,
+        traj = navigate(rec, kinds, args.errors, args.align_s, args.nhc_wobble, args.odometer_sd,
                         args.scale_sd, smooth=args.smooth, every_sample=args.every_sample,
                         odometer_noise=args.odometer_noise, slip_sd=args.slip_sd,
                         slip_tau=args.slip_tau,
@@ -164,7 +173,7 @@ def navigate(
     kinds: frozenset[str],
     preset: str,
     align_s: float,
-    nhc_sd: float,
+    nhc_wobble: float,
     odometer_sd: float,
     scale_sd: float,
     *,
@@ -221,7 +230,7 @@ def navigate(
         if steps.size:
             count_m = float(steps.min())
     cfg = aided.AidingConfig(
-        kinds=kinds, nhc_sd_mps=nhc_sd, odometer_sd_mps=odometer_sd,
+        kinds=kinds, nhc_wobble_m=nhc_wobble, odometer_sd_mps=odometer_sd,
         odometer_noise_m=odometer_noise, lever_arm_m=tuple(float(x) for x in rec.odometer_lever_arm_m),
         odometer_count_m=count_m,
         face_ends=rec.face_ends if "fixes" in kinds else (),

@@ -296,8 +296,14 @@ def meta_json(doc: dict[str, Any], rate_hz: float, run: Run, session: Path, odom
         meta["odometer_lever_arm_m"] = doc["odometer"]["lever_arm_m"]
     # What navigate takes as its defaults, so that it starts up as the service did.
     meta["navigate"] = {"align_s": al["static_s"], "aiding": ai["kinds"], "errors": ai["errors"],
-                        "nhc_sd": ai["nhc_sd_mps"], "odometer_sd": ai["odometer_sd_mps"],
+                        "odometer_sd": ai["odometer_sd_mps"],
                         "scale_sd": ai["scale_sd"]}  # fmt: skip
+    # The NHC's noise: the rack's wobble (m); a session of the velocity NHC had an sd (m/s),
+    # kept as it was so that navigate says it needs a wobble.
+    if "nhc_wobble_m" in ai:
+        meta["navigate"]["nhc_wobble"] = ai["nhc_wobble_m"]
+    elif "nhc_sd_mps" in ai:
+        meta["navigate"]["nhc_sd"] = ai["nhc_sd_mps"]
     # A session of before the odometer's distance update has none of these: navigate's own.
     for key, name in (("odometer_noise", "odometer_noise_m"), ("slip_sd", "slip_sd"),
                       ("slip_tau", "slip_tau_s")):

@@ -13,7 +13,9 @@ for the simulator's Monte Carlo). Each filter interval (``filter_rate_hz``, defa
    (``_odometer_health``: a failing odometer is excluded and readmitted after a probation);
 4. applies the measurements that exist now, each its own gated Joseph update: standing →
    ZUPT + ZARU (and a face-end fix when the corrected chainage is within ``fix_window_m`` of a
-   configured end); moving → NHC and the odometer's distance (the residual ``odo_x`` between
+   configured end); moving → the NHC's residuals (``nhc_x``, the filter's lateral and
+   vertical displacement of the rack contact point, ``eskf`` states ζ, measured to be zero
+   within the rack's wobble) and the odometer's distance (the residual ``odo_x`` between
    the filter's forward distance of the contact point and the odometer's, ``eskf`` state ξ);
 5. feeds the estimated errors back into the nominal state and zeroes the error state,
    re-expressing the accelerometer bias error for the corrected attitude (``bias_reset``).
@@ -63,7 +65,9 @@ class AidingConfig:
     kinds: frozenset[str] = frozenset()
     filter_rate_hz: float = 2.0
     zupt_sd_mps: float = 0.002
-    nhc_sd_mps: float = 0.02
+    # The rack contact point's lateral and vertical deviation from the rack's line (m, 1σ):
+    # the NHC residuals' noise. A real conveyor's (guide clearance, pan joints) by default.
+    nhc_wobble_m: float = 0.01
     odometer_sd_mps: float = 0.01
     lever_arm_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # odometer contact point, body
     nhc_lever_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the point with no sideways motion
@@ -101,7 +105,7 @@ class AidingConfig:
                 f"aiding: unknown kind {min(unknown)!r} "
                 f"(choose from {', '.join(aiding.AIDING_KINDS)} or none)"
             )
-        for name in ("filter_rate_hz", "zupt_sd_mps", "nhc_sd_mps", "odometer_sd_mps",
+        for name in ("filter_rate_hz", "zupt_sd_mps", "nhc_wobble_m", "odometer_sd_mps",
                      "still_window_s", "fix_window_m", "still_gyro_rps", "still_accel_mps2",
                      "odometer_fault_s", "odometer_slip_window_s", "odometer_probation_s",
                      "odometer_count_m", "odometer_noise_m"):
@@ -147,12 +151,13 @@ class Counts:
     gated: dict[str, np.ndarray]
 
 
-NOMINAL_KEYS = ("d", "lat", "lon", "h", "v", "q", "bg", "mg", "ba", "scale", "slip", "odo_x")
+NOMINAL_KEYS = ("d", "lat", "lon", "h", "v", "q", "bg", "mg", "ba", "scale", "slip", "odo_x",
+                "nhc_x")
 
 
 def feed_back(nom: dict[str, np.ndarray], dx: np.ndarray) -> dict[str, np.ndarray]:
     """The nominal state ``nom`` (``NOMINAL_KEYS`` → arrays with leading axes L) corrected by
-    the estimated errors ``dx`` (L + (21,), estimate minus truth): the filter's feedback."""
+    the estimated errors ``dx`` (L + (N,), estimate minus truth): the filter's feedback."""
     lead = dx.shape[:-1]
     rm, rn = earth.radii_array(nom["lat"].reshape(-1))
     rm, rn = rm.reshape(lead), rn.reshape(lead)
@@ -173,6 +178,7 @@ def feed_back(nom: dict[str, np.ndarray], dx: np.ndarray) -> dict[str, np.ndarra
     out["scale"] = nom["scale"] - dx[..., eskf.SCALE]
     out["slip"] = nom["slip"] - dx[..., eskf.SLIP]
     out["odo_x"] = nom["odo_x"] - dx[..., eskf.ODO]
+    out["nhc_x"] = nom["nhc_x"] - dx[..., eskf.NHC]
     return out
 
 
@@ -255,6 +261,11 @@ class Navigator:
         self.odo_x = np.zeros(self.r)
         self._odo_rebase = np.ones(self.r, dtype=bool)
         self._odo_var = config.odometer_noise_m**2 + config.odometer_count_m**2 / 12.0
+        # The NHC residuals (m, eskf states ζ: lateral, vertical), re-referenced by the same
+        # rule as the odometer's.
+        self.nhc_x = np.zeros((self.r, 2))
+        self._nhc_rebase = np.ones(self.r, dtype=bool)
+        self._nhc_var = config.nhc_wobble_m**2
         self._states = list(states)
         # The previous raw sample, so that a new bias also corrects the interval's start.
         self._g_prev = np.array([s.gyro_prev_rps for s in states], dtype=float) + self.bg
@@ -327,7 +338,7 @@ class Navigator:
         return list(self._states)
 
     def sigma(self) -> np.ndarray:
-        """1σ of every error state, (R, 21); the velocity's of δv = v̂ − v (what a reported
+        """1σ of every error state, (R, N); the velocity's of δv = v̂ − v (what a reported
         velocity σ means), not of the filter's ξ_v (``eskf.delta_v_cov``)."""
         return eskf.sigma(eskf.delta_v_cov(self.cov, self.v))
 
@@ -398,7 +409,14 @@ class Navigator:
         f_mean = a.mean(axis=1)
         f_n = np.einsum("rij,rj->ri", c_bn, f_mean)
         lever = np.asarray(cfg.lever_arm_m, dtype=float)
-        odo_row = rebase = h_fwd = None
+        odo_row = rebase = h_fwd = nhc_rows = nhc_rebase = nhc_q = None
+        nhc_lever = np.asarray(cfg.nhc_lever_m, dtype=float)
+        if "nhc" in cfg.kinds:
+            # The residuals' rows of F: the contact point's lateral and vertical velocity
+            # errors; their process noise what the first order leaves out (over the interval).
+            nhc_rows = aiding.body_velocity(self.v, c_bn, omega_nb0, nhc_lever)[1][:, ::2]
+            nhc_rebase = self._nhc_rebase
+            nhc_q = self._nhc_second_order(c_bn) * self.epoch_s**2
         if self._odo_last is not None:
             # The forward row of the contact point's velocity Jacobian: the residual's F row
             # and the health test's speed innovation (no update comes between the two).
@@ -408,10 +426,12 @@ class Navigator:
                                                         self._v_lin)
                 rebase = self._odo_rebase
         phi, qd = eskf.transition(c_bn, f_n, self.v, self.lat, self.h, self.epoch_s, self.params,
-                                  odo_row, rebase, self._odo_var)
+                                  odo_row, rebase, self._odo_var,
+                                  nhc_rows, nhc_rebase, self._nhc_var, nhc_q)
         self.cov = eskf.propagate(self.cov, phi, qd)
         if self.recorder is not None:
-            self.recorder.prior(c_bn, f_n, self.v, self.lat, self.h, odo_row, rebase)
+            self.recorder.prior(c_bn, f_n, self.v, self.lat, self.h, odo_row, rebase,
+                                nhc_rows, nhc_rebase, nhc_q)
         yield
 
         # The contact point's forward speed at every sample of the interval (trapezoid mean).
@@ -420,6 +440,12 @@ class Navigator:
         v_fwd = np.einsum("rkj,rkj->rk", c_all[:, :, :, 1], hist.v_enu) + lever_rate[:, None]
         v_fwd_mean = 0.5 * (v_fwd[:, 0] + v_fwd[:, -1] + 2.0 * v_fwd[:, 1:-1].sum(1)) / c
         v_fwd_end = v_fwd[:, -1]
+        if "nhc" in cfg.kinds:
+            # The residuals' nominal: the contact point's lateral and vertical displacement.
+            v_side = np.einsum("rkjm,rkj->rkm", c_all[:, :, :, ::2], hist.v_enu) + np.cross(
+                omega_nb0, nhc_lever)[:, None, ::2]
+            side = 0.5 * (v_side[:, 0] + v_side[:, -1] + 2.0 * v_side[:, 1:-1].sum(1)) / c
+            self.nhc_x = np.where(self._nhc_rebase[:, None], 0.0, self.nhc_x) + side * self.epoch_s
 
         # Stand-still: the odometer and the inertial test together, and only from an
         # odometer that is admitted and consistent with the filter this interval.
@@ -461,13 +487,18 @@ class Navigator:
             var = np.concatenate((zv.var, zr.var))
             acted |= ACT_ZUPT * self._apply("zupt", z, hm, var, standing)
             yield
-        if "nhc" in cfg.kinds and moving.any():
-            c_bn, _, omega_nb = self._body_rates(w_raw)
-            m = aiding.nonholonomic(self.v, c_bn, omega_nb, np.asarray(cfg.nhc_lever_m, float),
-                                    cfg.nhc_sd_mps)
-            acted |= ACT_NHC * self._apply("nhc", m.z, m.h, m.var + self._nhc_second_order(c_bn),
-                                           moving)
-            yield
+        if "nhc" in cfg.kinds:
+            applied = np.zeros(r, dtype=bool)
+            if moving.any():
+                m = aiding.nhc_residual(self.nhc_x, cfg.nhc_wobble_m)
+                applied = self._apply("nhc", m.z, m.h, m.var, moving)
+                acted |= ACT_NHC * applied
+            # As the odometer's: a moving interval that did not apply the residuals (gated)
+            # re-references them; a stand neither applies nor re-references (the wobble is a
+            # function of travel: it would be the same deviation measured again).
+            self._nhc_rebase = moving & ~applied
+            if moving.any():
+                yield
         if "odometer" in cfg.kinds and step is not None:
             applied = np.zeros(r, dtype=bool)
             if moving.any():
@@ -654,9 +685,11 @@ class Navigator:
         return self.odometer_ok & ~bad
 
     def _nhc_second_order(self, c_bn: np.ndarray) -> np.ndarray:
-        """(R, 2) variance of what the first-order model leaves out where the NHC reads it:
-        the product of the forward-speed error and the attitude error, ``σ²_v,fwd σ²_ε``
-        about body z (sideways) and x (up). The NHC itself is exact in ξ_v (``nav.eskf``),
+        """(R, 2) variance (m²/s²) of what the first-order model leaves out of the contact
+        point's lateral and vertical velocity, which the NHC residuals integrate (their
+        process noise, × interval², as white per interval): the product of the forward-speed
+        error and the attitude error, ``σ²_v,fwd σ²_ε`` about body z (sideways) and x (up).
+        The body velocity itself is exact in ξ_v (``nav.eskf``),
         but the dynamics turn the gyro bias into velocity through the *estimated* speed,
         ``−[v̂×]Ĉδb_g``, and drop ``(Ĉδb_g)×δv``: the attitude drift since the speed became
         uncertain times that speed error, which the NHC then reads as attitude. Negligible
@@ -768,7 +801,7 @@ class Start:
     state: strapdown.NavState
     gyro_bias: np.ndarray  # (3,) rad/s, body
     accel_bias: np.ndarray  # (3,) m/s², body
-    cov: np.ndarray  # (21, 21)
+    cov: np.ndarray  # (N, N)
 
 
 def align_start(
@@ -849,5 +882,6 @@ def align_start(
     cov[eskf.BA, eskf.BG] = cov[eskf.BG, eskf.BA].T
     cov[eskf.SCALE, eskf.SCALE] = odo_scale_sd**2
     cov[eskf.SLIP, eskf.SLIP] = params.odo_slip_sigma**2
-    # ξ (the odometer residual) starts with the first interval (``Navigator._odo_rebase``).
+    # ξ and ζ (the odometer's and the NHC's residuals) start with the first interval
+    # (``Navigator._odo_rebase``, ``_nhc_rebase``).
     return Start(state, bg, ba, cov)

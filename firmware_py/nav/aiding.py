@@ -65,7 +65,8 @@ def zero_rate(
 def body_velocity(
     v_enu: np.ndarray, c_bn: np.ndarray, omega_nb_b: np.ndarray, lever_m: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Velocity of the point at ``lever_m`` (body axes) in body axes, and its Jacobian (R,3,N).
+    """Velocity of the point at ``lever_m`` (body axes) in body axes, and its Jacobian (R,3,N):
+    its rows are the F rows of the odometer's and the NHC's residuals (``nav.eskf``).
 
     ``v_p = Ĉᵀ v̂ + ω̂_nb × l``; ``v̂_p − v_p = Ĉᵀ ξ_v + [l×] δb_g``, exact for any attitude
     error (a gyro bias error −δb_g in ω̂ moves ``ω × l`` by ``l × δb_g``).
@@ -80,13 +81,18 @@ def body_velocity(
     return v_p, h
 
 
-def nonholonomic(
-    v_enu: np.ndarray, c_bn: np.ndarray, omega_nb_b: np.ndarray, lever_m: np.ndarray, sd_mps: float
-) -> Measurement:
-    """NHC: the rack contact point has no lateral (x) and no vertical (z) body velocity."""
-    v_p, h = body_velocity(v_enu, c_bn, omega_nb_b, lever_m)
-    rows = [0, 2]
-    return Measurement(v_p[:, rows], h[:, rows], np.full(2, sd_mps**2))
+def nhc_residual(residual_m: np.ndarray, wobble_m: float) -> Measurement:
+    """NHC: the rack contact point does not leave its rack, in body x (lateral) and z
+    (vertical). The residuals ``ζ̂ = ∫ (v̂_p,x, v̂_p,z) dt`` since their last re-reference (the
+    navigator's nominal, (R,2); ``v_p`` from ``body_velocity``) are measured to be zero:
+    ``z = ζ̂``, ``H = [e_ζx, e_ζz]``. The noise is the contact point's deviation from the
+    rack's line, a bounded wobble of 1σ ``wobble_m`` (guide clearance, the rack's teeth and
+    joints), a position as the odometer's rack error is (``odometer_distance``): taken as
+    white velocity noise its integral would grow as √t, where the rack holds it bounded."""
+    h = _blank(len(residual_m), 2)
+    h[:, 0, eskf.NHC.start] = 1.0
+    h[:, 1, eskf.NHC.start + 1] = 1.0
+    return Measurement(residual_m.copy(), h, np.full(2, wobble_m**2))
 
 
 def odometer_speed(

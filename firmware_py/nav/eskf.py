@@ -4,7 +4,7 @@ The strapdown (``nav.strapdown``) carries the nominal state; this filter carries
 of its errors and, after each update, feeds the estimated errors back into the nominal state, so
 the error state is zero between updates (a closed-loop, "feedback" error-state filter).
 
-Error state (``N_STATES`` = 21), each *estimate minus truth*, ENU navigation frame:
+Error state (``N_STATES`` = 23), each *estimate minus truth*, ENU navigation frame:
 
 ====== ========= ===================================================================
 index  symbol    meaning
@@ -23,6 +23,10 @@ index  symbol    meaning
 20     ξ         odometer distance residual error (m): the filter's integrated forward
                  distance of the contact point less the odometer's, scale-corrected, since
                  the residual's last re-reference (``nav.aided``)
+21–22  ζ         NHC residual errors (m): the filter's integrated lateral (body x) and
+                 vertical (body z) displacement of the rack contact point since the
+                 residual's last re-reference (``nav.aided``); the rack holds them to its
+                 bounded wobble
 ====== ========= ===================================================================
 
 Why ξ_v: it is the velocity part of the right-invariant error of Barrau & Bonnabel ("The
@@ -64,6 +68,11 @@ written down.
   ``aiding.body_velocity``'s Jacobian) and v its speed; the row is the caller's (``odo_row``),
   zero process noise (Groves §16.2.1; Shin 2005 §4.2: the odometer's distance, not its
   differenced speed, so a bounded rack error stays bounded).
+* ``ζ̇ = (δv_p,x, δv_p,z)``: the NHC's residuals, the contact point's lateral and vertical
+  body-velocity errors (rows 0 and 2 of ``aiding.body_velocity``'s Jacobian, the caller's
+  ``nhc_rows``), zero process noise but what the first order leaves out (``nhc_q``): the
+  rack's deviation from its line is a bounded wobble, a position, not white velocity noise
+  (whose integral would grow as √t).
 
 Discretised over one filter interval Δt with ``Φ = I + FΔt + (FΔt)²/2`` and ``Q_d = ½(Φ Q Φᵀ +
 Q)Δt`` (Groves §3.2.3–3.2.4). Isotropic white noise makes ``Ĉ Q Ĉᵀ = Q``.
@@ -88,7 +97,7 @@ from firmware_py.integrity.stats import chi2_isf
 from firmware_py.nav import earth
 from firmware_py.nav.errors import NavInputError
 
-N_STATES = 21
+N_STATES = 23
 POS = slice(0, 3)
 VEL = slice(3, 6)
 ATT = slice(6, 9)
@@ -98,8 +107,10 @@ BA = slice(15, 18)
 SCALE = 18
 SLIP = 19
 ODO = 20
+NHC = slice(21, 23)  # lateral (body x), vertical (body z)
 
 _EYE = np.eye(N_STATES)
+_NHC_IDX = np.arange(N_STATES)[NHC]
 _DIAG = np.arange(N_STATES)
 
 # The odometer's process figures, one default for the simulator, ``navigate`` and the
@@ -171,14 +182,20 @@ def transition(
     odo_row: np.ndarray | None = None,
     odo_rebase: np.ndarray | None = None,
     odo_rebase_var: float = 0.0,
+    nhc_rows: np.ndarray | None = None,
+    nhc_rebase: np.ndarray | None = None,
+    nhc_rebase_var: float = 0.0,
+    nhc_q: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(Φ, Q_d), each (R, 21, 21), for one interval of ``dt_s`` from the nominal state.
+    """(Φ, Q_d), each (R, N, N), for one interval of ``dt_s`` from the nominal state.
 
     ``c_bn`` (R,3,3) ``Ĉ_b^n``; ``f_n`` (R,3) specific force in nav axes; ``v_enu`` (R,3);
-    ``lat_rad``, ``h_m`` (R,). ``odo_row`` (R,21): the row of F of the odometer residual ξ
+    ``lat_rad``, ``h_m`` (R,). ``odo_row`` (R,N): the row of F of the odometer residual ξ
     (module doc; None: ξ constant). ``odo_rebase`` (R,) bool: the residual restarts this
     interval (its reference is the interval's start): ξ forgets its value, ``Φ_ξξ = 0``, and
-    starts with the reading's noise, ``odo_rebase_var``.
+    starts with the reading's noise, ``odo_rebase_var``. ``nhc_rows`` (R,2,N), ``nhc_rebase``
+    (R,) and ``nhc_rebase_var`` the same for the NHC residuals ζ (the wobble's variance);
+    ``nhc_q`` (R,2): their process noise over the interval (m², added to Q_d).
     """
     r = c_bn.shape[0]
     sl, cl = np.sin(lat_rad), np.cos(lat_rad)
@@ -235,6 +252,8 @@ def transition(
     # forward row): after the transform, which must not act on it.
     if odo_row is not None:
         f[:, ODO, :] = odo_row
+    if nhc_rows is not None:
+        f[:, NHC, :] = nhc_rows
 
     fdt = f * dt_s
     phi = _EYE + fdt + 0.5 * (fdt @ fdt)
@@ -244,6 +263,13 @@ def transition(
         # depends on ξ, so zeroing Φ_ξξ is the whole of it.
         phi[odo_rebase, ODO, ODO] = 0.0
         qd[odo_rebase, ODO, ODO] += odo_rebase_var
+    if nhc_q is not None:
+        qd[:, _NHC_IDX, _NHC_IDX] += nhc_q
+    if nhc_rebase is not None and nhc_rebase.any():
+        # As ξ's: the residuals restart from the interval's start, with the wobble there.
+        for i in _NHC_IDX:
+            phi[nhc_rebase, i, i] = 0.0
+            qd[nhc_rebase, i, i] += nhc_rebase_var
     return phi, qd
 
 
@@ -257,14 +283,14 @@ def delta_v_cov(cov: np.ndarray, v_enu: np.ndarray) -> np.ndarray:
 
 
 def propagate(cov: np.ndarray, phi: np.ndarray, qd: np.ndarray) -> np.ndarray:
-    """P ← Φ P Φᵀ + Q_d, symmetrised; all (R, 21, 21)."""
+    """P ← Φ P Φᵀ + Q_d, symmetrised; all (R, N, N)."""
     out = phi @ cov @ phi.transpose(0, 2, 1) + qd
     return 0.5 * (out + out.transpose(0, 2, 1))
 
 
 @dataclass(frozen=True)
 class Update:
-    """Outcome of one batched update: ``dx`` (R,21) to feed back, the new covariance, the
+    """Outcome of one batched update: ``dx`` (R,N) to feed back, the new covariance, the
     normalised innovation squared (R,), which runs applied it and which the gate rejected."""
 
     dx: np.ndarray
@@ -285,19 +311,19 @@ def update(
     """Joseph-form update with a χ² innovation gate, batched over runs.
 
     ``z`` (R,m) innovations (measured prediction minus measurement, so that ``z = H δx + n``),
-    ``h`` (R,m,21), ``var`` (R,m) or (m,) measurement variances (independent components),
+    ``h`` (R,m,N), ``var`` (R,m) or (m,) measurement variances (independent components),
     ``active`` (R,) bool: runs where this measurement exists this interval.
     """
     rr, m = z.shape
     var = np.broadcast_to(np.asarray(var, dtype=float), (rr, m))
-    ph = cov @ h.transpose(0, 2, 1)  # (R,21,m)
+    ph = cov @ h.transpose(0, 2, 1)  # (R,N,m)
     s = h @ ph + var[:, :, None] * np.eye(m)
     s_inv = np.linalg.inv(s)
     nis = np.einsum("ri,rij,rj->r", z, s_inv, z)
     gate = gate_threshold(gate_prob, m)
     ok = active & (nis <= gate)
     gated = active & ~ok
-    k = ph @ s_inv  # (R,21,m)
+    k = ph @ s_inv  # (R,N,m)
     dx = np.einsum("rij,rj->ri", k, z)
     ikh = _EYE - k @ h
     new = ikh @ cov @ ikh.transpose(0, 2, 1) + (k * var[:, None, :]) @ k.transpose(0, 2, 1)
@@ -313,5 +339,5 @@ def update(
 
 
 def sigma(cov: np.ndarray) -> np.ndarray:
-    """1σ of every state, (R,21) (velocity: ξ_v's; ``delta_v_cov`` first for δv's)."""
+    """1σ of every state, (R,N) (velocity: ξ_v's; ``delta_v_cov`` first for δv's)."""
     return np.sqrt(np.maximum(np.diagonal(cov, axis1=1, axis2=2), 0.0))

@@ -6,15 +6,16 @@ feeding the estimate into the nominal state, so the smoother works on the errors
 truth, ``nav.eskf``). Per filter interval k the ``Recorder`` keeps
 
 * the inputs of ``eskf.transition`` (the propagated nominal: Ĉ, fⁿ, v, latitude, height, the
-  odometer residual's row of F and whether it restarted), from which Φ_k and Q_k are computed
+  odometer's and the NHC's residuals' rows of F, whether they restarted, the NHC residuals'
+  process noise), from which Φ_k and Q_k are computed
   again here, exactly as the filter did;
 * the posterior covariance P⁺_k after all of the interval's updates (upper triangle);
 * the interval's feedback Δ_k, the sum of the corrections its sequential updates fed back.
   With feedback between them, sequential updates equal one combined update whose estimate is
   Δ_k (each later update is predicted from the state the earlier ones corrected), so
   x⁺_k = x⁻_k corrected by Δ_k, and the error of x⁻_k is that of x⁺_k plus Δ_k;
-* x⁺_k itself (position, velocity, attitude, biases, odometer scale, slip and residual,
-  chainage).
+* x⁺_k itself (position, velocity, attitude, biases, odometer scale, slip and residual, the
+  NHC residuals, chainage).
 
 Backward, from the last interval (where the smoothed estimate is the forward one, δx_s = 0):
 
@@ -41,7 +42,8 @@ N = eskf.N_STATES
 _TRIU = np.triu_indices(N)
 # The nominal state's arrays, in the order stored, and their widths.
 NOMINAL = (("q", 4), ("v", 3), ("d", 3), ("lat", 1), ("lon", 1), ("h", 1), ("bg", 3),
-           ("mg", 3), ("ba", 3), ("scale", 1), ("slip", 1), ("odo_x", 1), ("chainage_m", 1))
+           ("mg", 3), ("ba", 3), ("scale", 1), ("slip", 1), ("odo_x", 1), ("nhc_x", 2),
+           ("chainage_m", 1))
 
 
 def pack_sym(cov: np.ndarray) -> np.ndarray:
@@ -61,8 +63,8 @@ class Recorder:
     """What the smoother needs of each filter interval of a ``Navigator`` (module doc).
 
     Set ``navigator.recorder = Recorder(navigator)`` before the first interval; the navigator
-    then calls ``prior``, ``feedback`` and ``posterior`` every interval. About 2.7 kB (343
-    numbers) per run and interval (a 62-minute pass at 2 Hz: 21 MB per run).
+    then calls ``prior``, ``feedback`` and ``posterior`` every interval. About 3.3 kB (419
+    numbers) per run and interval (a 62-minute pass at 2 Hz: 25 MB per run).
     """
 
     def __init__(self, nav: aided.Navigator) -> None:
@@ -70,6 +72,7 @@ class Recorder:
         self.params = nav.params
         self.epoch_s = nav.epoch_s
         self.odo_var = nav._odo_var
+        self.nhc_var = nav._nhc_var
         self.t_s: list[float] = []
         self._trans: list[np.ndarray] = []
         self._cov: list[np.ndarray] = []
@@ -81,13 +84,17 @@ class Recorder:
 
     def prior(self, c_bn: np.ndarray, f_n: np.ndarray, v: np.ndarray, lat: np.ndarray,
               h: np.ndarray, odo_row: np.ndarray | None = None,
-              odo_rebase: np.ndarray | None = None) -> None:
+              odo_rebase: np.ndarray | None = None, nhc_rows: np.ndarray | None = None,
+              nhc_rebase: np.ndarray | None = None, nhc_q: np.ndarray | None = None) -> None:
         """The interval's ``eskf.transition`` inputs; starts the interval's feedback sum."""
         row = np.zeros((self.r, N)) if odo_row is None else odo_row
         reb = np.zeros(self.r) if odo_rebase is None else odo_rebase.astype(float)
+        rows = np.zeros((self.r, 2 * N)) if nhc_rows is None else nhc_rows.reshape(self.r, -1)
+        nreb = np.zeros(self.r) if nhc_rebase is None else nhc_rebase.astype(float)
+        nq = np.zeros((self.r, 2)) if nhc_q is None else nhc_q
         self._trans.append(np.concatenate(
-            (c_bn.reshape(self.r, 9), f_n, v, lat[:, None], h[:, None], row, reb[:, None]),
-            axis=1))
+            (c_bn.reshape(self.r, 9), f_n, v, lat[:, None], h[:, None], row, reb[:, None],
+             rows, nreb[:, None], nq), axis=1))
         self._dx_now = np.zeros((self.r, N))
         self._reset_now = np.broadcast_to(np.eye(3), (self.r, 3, 3)).copy()
 
@@ -115,9 +122,12 @@ class Recorder:
         the interval's bias reset G (``aided.bias_reset``, a linear change of the error's
         coordinates): (GΦ, GQGᵀ), so that the prior is in the posterior's coordinates."""
         x = self._trans[k]
+        j = 18 + 3 * N  # after the NHC rows
         phi, qd = eskf.transition(x[:, 0:9].reshape(self.r, 3, 3), x[:, 9:12], x[:, 12:15],
                                   x[:, 15], x[:, 16], self.epoch_s, self.params,
-                                  x[:, 17:17 + N], x[:, 17 + N] > 0.5, self.odo_var)
+                                  x[:, 17:17 + N], x[:, 17 + N] > 0.5, self.odo_var,
+                                  x[:, 18 + N:j].reshape(self.r, 2, N), x[:, j] > 0.5,
+                                  self.nhc_var, x[:, j + 1:j + 3])
         g = np.broadcast_to(np.eye(N), phi.shape).copy()
         g[:, eskf.BA, eskf.BA] = self._reset[k].reshape(self.r, 3, 3)
         return g @ phi, g @ qd @ g.transpose(0, 2, 1)
@@ -130,7 +140,7 @@ class Recorder:
 
     def nominal(self) -> dict[str, np.ndarray]:
         """The forward nominal states after feedback: name → (R, E[, width])."""
-        allnom = np.stack(self._nom, axis=1)  # (R, E, 29)
+        allnom = np.stack(self._nom, axis=1)  # (R, E, 31)
         out, i = {}, 0
         for k, w in NOMINAL:
             out[k] = allnom[..., i] if w == 1 else allnom[..., i:i + w]

@@ -19,7 +19,7 @@ import numpy as np
 
 from firmware_py.nav import aided, eskf, fusion, smoother
 from firmware_py.nav import attitude as att
-from firmware_py.sim import SimError, inverse, scenarios
+from firmware_py.sim import SimError, inverse, rack, scenarios
 from firmware_py.sim import errors as sim_errors
 from firmware_py.sim import odometer as sim_odometer
 from hal.fakes.encoder import faulted_distance
@@ -29,10 +29,14 @@ SOLUTIONS = ("original", "differential")
 # random stream per seed beside the run's.
 CAL_POSITION_S = 30.0
 _CAL_STREAM = 15
-# The simulated machine has no sideways or vertical motion at its reference point at all; the
-# constraint's sd only covers what the linearisation leaves (a real rack: 0.02–0.1 m/s).
-NHC_SD_MPS = 0.002
-ZUPT_SD_MPS = 0.001  # likewise: the simulated machine stands exactly still
+# The simulated machine stands exactly still; the ZUPT's sd only covers what the
+# linearisation leaves.
+ZUPT_SD_MPS = 0.001
+# The NHC's wobble in the filter when the simulated rack has none (ideal): a variance > 0.
+WOBBLE_FLOOR_M = 1e-4
+# The rack wobble's own random stream per seed (``sim.rack``), beside the run's: the sensor
+# and odometer errors of a seed do not depend on it.
+_WOBBLE_STREAM = 16
 
 
 class AidedSimError(SimError, ValueError):
@@ -114,7 +118,6 @@ class _Job:
     heading_sd_deg: float
     align_s: float
     fix_sd_m: float
-    nhc_sd_mps: float
     rate_hz: float
     static_lead_s: float
     odo_scale_sd: float | None
@@ -137,7 +140,6 @@ def run(
     heading_sd_deg: float = 0.1,
     align_s: float = 10.0,
     fix_sd_m: float = 0.05,
-    nhc_sd_mps: float = NHC_SD_MPS,
     rate_hz: float = 100.0,
     static_lead_s: float = 0.0,
     odo_scale_sd: float | None = None,
@@ -153,8 +155,9 @@ def run(
     """Monte Carlo of the aided solution(s). Raises ``AidedSimError`` and the scenario's,
     preset's and filter's own errors for bad input.
 
-    Each seed draws the sensor errors, the odometer's, the survey's heading error and the
-    face ends' survey errors. ``odometer_faults``: ``(kind, start_s, end_s, value)`` applied to
+    Each seed draws the sensor errors, the odometer's, the rack's wobble (the odometer
+    model's ``wobble_sd``, ``sim.rack``: the truth each seed's data and errors are of), the
+    survey's heading error and the face ends' survey errors. ``odometer_faults``: ``(kind, start_s, end_s, value)`` applied to
     every run's odometer as the bench's emulated encoder applies them
     (``hal.fakes.encoder.faulted_distance``). The solutions run in parallel processes (``workers``, default
     one per solution up to the CPU count); each batches all its runs in one navigator.
@@ -175,7 +178,7 @@ def run(
     odo_model = sim_odometer.get(odometer) if isinstance(odometer, str) else odometer
     jobs = [
         _Job(scenario, preset, name, runs, seed, frozenset(kinds), odo_model, heading_sd_deg,
-             align_s, fix_sd_m, nhc_sd_mps, rate_hz, static_lead_s, odo_scale_sd, layout,
+             align_s, fix_sd_m, rate_hz, static_lead_s, odo_scale_sd, layout,
              true_layout, tuple(odometer_faults), calibrated, smooth, odo_scale_rw)
         for name in solutions
     ]
@@ -218,6 +221,7 @@ def _solve(job: _Job) -> tuple:
     t_rot, t_arm = (rot, arm) if job.true_layout is None else (
         np.asarray(job.true_layout[0], dtype=float), np.asarray(job.true_layout[1], dtype=float))
     ideal_g, ideal_a = inverse.unit_outputs(truth, t_rot, t_arm)
+    base = inverse.body_outputs(truth) if odo_model.wobble_sd > 0.0 else None
     n_units = len(rot) if job.solution == "differential" else 1
     sel = None if job.solution == "differential" else [0]
 
@@ -240,7 +244,7 @@ def _solve(job: _Job) -> tuple:
     kinds = job.kinds
     cfg = aided.AidingConfig(
         kinds=kinds,
-        nhc_sd_mps=job.nhc_sd_mps,
+        nhc_wobble_m=max(odo_model.wobble_sd, WOBBLE_FLOOR_M),
         zupt_sd_mps=ZUPT_SD_MPS,
         odometer_sd_mps=max(odo_sd, 1e-4),
         odometer_noise_m=max(odo_model.noise_sd, 1e-4),
@@ -251,14 +255,30 @@ def _solve(job: _Job) -> tuple:
     )
 
     wbs, fbs, odo_runs, surveyed, starts = [], [], [], [], []
-    ends_true = np.array([e.enu_m for e in truth.face_ends], dtype=float).reshape(-1, 3)
     heading0 = float(truth.angles_deg()[0, 0])
+    idx = np.arange(i0 + c, stop + 1, c)
+    # Each run's truth where the wobble moves it: position and velocity at the interval ends,
+    # the contact point's true forward distance.
+    d_true = np.empty((job.runs, n_ep, 3))
+    v_true = np.empty((job.runs, n_ep, 3))
+    odo_true = np.empty((job.runs, n_ep))
     for k in range(job.runs):
         rng = np.random.default_rng(job.seed + k)
-        g, a, g_units, a_units = sim_errors.apply_detailed(ideal_g, ideal_a, model, rng, rate_hz)
+        tk = rack.wobbled(truth, odo_model.wobble_sd,
+                          np.random.default_rng([_WOBBLE_STREAM, job.seed + k]))
+        gk, ak = ideal_g, ideal_a
+        if base is not None:
+            dg, da = rack.unit_output_change(base, tk, t_rot)
+            gk, ak = ideal_g + dg, ideal_a + da
+        g, a, g_units, a_units = sim_errors.apply_detailed(gk, ak, model, rng, rate_hz)
+        del gk, ak
         if job.calibrated:
             g, a = _calibrated(g, a, job.preset, (g_units, a_units), t_rot, rot, job.seed + k)
-        reads = sim_odometer.measure(truth, odo_model, rng)
+        d_true[k], v_true[k] = tk.d_enu[idx], tk.v_enu[idx]
+        true_odo = sim_odometer.true_distance(tk, odo_model.lever_arm_m)
+        odo_true[k] = true_odo[idx] - true_odo[i0]
+        ends_true = np.array([e.enu_m for e in tk.face_ends], dtype=float).reshape(-1, 3)
+        reads = sim_odometer.measure(tk, odo_model, rng)
         if job.odometer_faults:
             reads = np.asarray(faulted_distance(truth.t_s.tolist(), reads.tolist(),
                                                 job.odometer_faults))
@@ -301,16 +321,14 @@ def _solve(job: _Job) -> tuple:
         cov_d[:, e] = nav.cov[:, 0:2, 0:2]
         ch[:, e] = nav.chainage_m
         odo_ok[:, e] = nav.odometer_ok
-    idx = np.arange(i0 + c, stop + 1, c)
-    err, sigma = _errors(truth, idx, q, v, d, sig, cov_d)
+    err, sigma = _errors(truth, idx, d_true, v_true, q, v, d, sig, cov_d)
     smoothed: tuple = ()
     if job.smooth:
         sm = smoother.smooth(nav.recorder)
         nav.recorder = None
-        smoothed = _errors(truth, idx, sm.state["q"], sm.state["v"], sm.state["d"],
-                           sm.sigma[..., :9], sm.cov_pos[..., 0:2, 0:2])
-    true_odo = sim_odometer.true_distance(truth, odo_model.lever_arm_m)
-    odo_err = ch - (true_odo[idx] - true_odo[i0])[None, :]
+        smoothed = _errors(truth, idx, d_true, v_true, sm.state["q"], sm.state["v"],
+                           sm.state["d"], sm.sigma[..., :9], sm.cov_pos[..., 0:2, 0:2])
+    odo_err = ch - odo_true
     return (truth.t_s[idx], err, sigma, odo_err, nav.counts, nav.scale.copy(), odo_ok,
             smoothed, _mid_face(truth, idx))
 
@@ -366,19 +384,21 @@ def _face_direction(truth: scenarios.Trajectory) -> np.ndarray:
 
 
 def _errors(
-    truth: scenarios.Trajectory, idx: np.ndarray, q: np.ndarray, v: np.ndarray, d: np.ndarray,
-    sig: np.ndarray, cov_d: np.ndarray,
+    truth: scenarios.Trajectory, idx: np.ndarray, d_true: np.ndarray, v_true: np.ndarray,
+    q: np.ndarray, v: np.ndarray, d: np.ndarray, sig: np.ndarray, cov_d: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
+    """Errors and σ at the intervals ``idx``; ``d_true``, ``v_true`` (R,E,3) each run's true
+    position and velocity there (the wobble moves them), the attitude is ``truth``'s."""
     ang = att.angles_from_quat_array(q.reshape(-1, 4)).reshape(q.shape[:-1] + (3,))
     ref = truth.angles_rad[idx]
     dang = np.degrees(att.angle_diff_rad(ang, ref[None]))
-    dd = d - truth.d_enu[idx][None]
+    dd = d - d_true
     u = _face_direction(truth)
     w = np.array([u[1], -u[0]])  # across the face, to the right
     along = dd[..., 0] * u[0] + dd[..., 1] * u[1]
     across = dd[..., 0] * w[0] + dd[..., 1] * w[1]
     err = np.concatenate(
-        (dang, v - truth.v_enu[idx][None], dd, along[..., None], across[..., None]), -1
+        (dang, v - v_true, dd, along[..., None], across[..., None]), -1
     )
     # Heading σ is ε_U; pitch and roll σ from ε_E, ε_N rotated by the heading (small angles).
     s_att = np.degrees(sig[..., 6:9])

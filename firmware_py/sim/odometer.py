@@ -52,6 +52,9 @@ class OdometerModel:
     noise_sd: float = 0.002  # m, on the position, varying along the travel (module doc)
     m_per_count: float = 0.001  # m per encoder count
     lever_arm_m: Vec3 = (-0.5, 2.0, -0.8)  # rack contact point, body axes
+    # The same rack's wobble: the NHC's contact point off the rack's line, lateral and
+    # vertical, m 1σ per axis (``sim.rack``; the guide shoes' clearance, a few mm).
+    wobble_sd: float = 0.003
     name: str = "custom"
 
     def check(self) -> OdometerModel:
@@ -63,6 +66,8 @@ class OdometerModel:
             raise OdometerError(f"slip_tau_s must be > 0, got {self.slip_tau_s}")
         if not (self.noise_sd >= 0.0 and math.isfinite(self.noise_sd)):
             raise OdometerError(f"noise_sd must be ≥ 0, got {self.noise_sd}")
+        if not (self.wobble_sd >= 0.0 and math.isfinite(self.wobble_sd)):
+            raise OdometerError(f"wobble_sd must be ≥ 0, got {self.wobble_sd}")
         if not (self.m_per_count > 0.0 and math.isfinite(self.m_per_count)):
             raise OdometerError(f"m_per_count must be > 0, got {self.m_per_count}")
         if len(self.lever_arm_m) != 3 or not all(math.isfinite(x) for x in self.lever_arm_m):
@@ -76,6 +81,7 @@ PRESETS: dict[str, OdometerModel] = {
         scale_error=0.0,
         slip_sd=0.0,
         noise_sd=0.0,
+        wobble_sd=0.0,
         m_per_count=1e-6,
         lever_arm_m=(0.0, 0.0, 0.0),
     ),

@@ -72,9 +72,10 @@ def test_body_velocity_is_exactly_linear_in_the_error_state(truth: dict) -> None
         assert np.abs(c_hat.T @ v_hat - truth["c"].T @ truth["v"] - dv_form).max() > 1e-5
 
 
-def test_nhc_and_zupt_innovations_are_exactly_h_dx(truth: dict) -> None:
-    # NHC: the true contact point moves only along body y; ZUPT: the truth stands. Both
-    # innovations (predicted minus true, the truth's being zero) are H δx for a 3° error.
+def test_nhc_residual_rates_and_zupt_innovations_are_exactly_h_dx(truth: dict) -> None:
+    # NHC: the true contact point moves only along body y, so the rates of the residuals ζ
+    # (its predicted lateral and vertical body velocity, the truth's being zero) are their F
+    # rows times δx; ZUPT: the truth stands. Both exact for a 3° error.
     rng = np.random.default_rng(12)
     lever = np.array([0.3, -1.2, -0.9])
     c = truth["c"]
@@ -85,8 +86,8 @@ def test_nhc_and_zupt_innovations_are_exactly_h_dx(truth: dict) -> None:
         err = _finite_dx(rng)
         c_hat, v_hat, w_hat = _perturbed(moving, err)
         dx = _errors_of(moving, c_hat, v_hat, w_hat)
-        m = aiding.nonholonomic(v_hat[None], c_hat[None], w_hat[None], lever, 0.01)
-        assert m.z[0] == pytest.approx(m.h[0] @ dx, rel=0.0, abs=1e-15)
+        v_p, h = aiding.body_velocity(v_hat[None], c_hat[None], w_hat[None], lever)
+        assert v_p[0, ::2] == pytest.approx(h[0, ::2] @ dx, rel=0.0, abs=1e-15)
         c_hat, v_hat, w_hat = _perturbed(standing, err)
         dx = _errors_of(standing, c_hat, v_hat, w_hat)
         m = aiding.zero_velocity(v_hat[None], 0.001)
@@ -119,7 +120,8 @@ def test_feed_back_is_the_exact_inverse_of_the_error_definition(truth: dict) -> 
     lead = (1,)
     nom = {k: np.zeros(lead + (w,)) for k, w in (("d", 3), ("bg", 3), ("mg", 3), ("ba", 3))}
     nom.update(lat=np.full(lead, LAT), lon=np.zeros(lead), h=np.zeros(lead),
-               scale=np.zeros(lead), slip=np.zeros(lead), odo_x=np.zeros(lead), v=v_hat[None],
+               scale=np.zeros(lead), slip=np.zeros(lead), odo_x=np.zeros(lead),
+               nhc_x=np.zeros(lead + (2,)), v=v_hat[None],
                q=np.array([att.quat_from_dcm(c_hat)]))
     out = aided.feed_back(nom, dx[None])
     assert out["v"][0] == pytest.approx(truth["v"], rel=0.0, abs=1e-15)
@@ -204,11 +206,20 @@ def test_odometer_distance_measures_the_residual_with_the_reading_position_noise
     assert m.var[0] == pytest.approx(0.002**2 + 0.001**2 / 12.0)
 
 
-def test_nhc_is_zero_for_motion_along_the_body_forward_axis() -> None:
+def test_nhc_residual_rate_is_zero_for_motion_along_the_body_forward_axis() -> None:
     c = np.asarray(att.dcm_from_quat(att.quat_from_angles(1.1, 0.02, 0.01)))
     v = c @ np.array([0.0, 0.15, 0.0])
-    m = aiding.nonholonomic(v[None], c[None], np.zeros((1, 3)), np.zeros(3), 0.02)
-    assert m.z[0] == pytest.approx([0.0, 0.0], abs=1e-15)
+    v_p, _ = aiding.body_velocity(v[None], c[None], np.zeros((1, 3)), np.zeros(3))
+    assert v_p[0, ::2] == pytest.approx([0.0, 0.0], abs=1e-15)
+
+
+def test_nhc_measures_its_residuals_with_the_wobble_as_position_noise() -> None:
+    m = aiding.nhc_residual(np.array([[0.003, -0.001], [0.0, 0.002]]), 0.004)
+    assert m.z == pytest.approx(np.array([[0.003, -0.001], [0.0, 0.002]]))
+    assert m.h[:, 0, eskf.NHC.start] == pytest.approx([1.0, 1.0])
+    assert m.h[:, 1, eskf.NHC.start + 1] == pytest.approx([1.0, 1.0])
+    assert np.count_nonzero(m.h) == 4
+    assert m.var == pytest.approx([0.004**2, 0.004**2])
 
 
 def test_standstill_statistic_is_about_six_at_rest_and_large_in_motion() -> None:

@@ -49,7 +49,8 @@ def test_a_tilt_feedback_leaves_the_levelled_direction_unobservable() -> None:
     dx[0, eskf.ATT] = d_eps
     nom = {k: np.zeros((1, 3)) for k in ("d", "v", "bg", "mg", "ba")}
     nom.update(lat=np.array([math.radians(35.0)]), lon=np.zeros(1), h=np.zeros(1),
-               q=np.array([start.state.q]), scale=np.zeros(1), slip=np.zeros(1), odo_x=np.zeros(1))
+               q=np.array([start.state.q]), scale=np.zeros(1), slip=np.zeros(1), odo_x=np.zeros(1),
+               nhc_x=np.zeros((1, 2)))
     c1 = np.asarray(att.dcm_from_quat(aided.feed_back(nom, dx)["q"][0]))
     # The covariance the update left (the error now of what the correction did not know)
     # with the nominal rotated: as it was, the bias leaks into the vertical by ≈ dε·δb_a...

@@ -265,3 +265,53 @@ def test_slip_is_a_gauss_markov_state() -> None:
         cov = eskf.propagate(cov, phi, qd)
     assert math.sqrt(cov[0, eskf.SLIP, eskf.SLIP]) == pytest.approx(0.005, rel=0.01)
     assert phi[0, eskf.SLIP, eskf.SLIP] == pytest.approx(math.exp(-0.5 / 60.0), rel=1e-6)
+
+
+def _nhc_rows(n: int, c: np.ndarray) -> np.ndarray:
+    """The NHC residuals' rows of F for a body at ``c`` (n,3,3), contact point at the origin."""
+    from firmware_py.nav import aiding
+
+    _, h = aiding.body_velocity(np.zeros((n, 3)), c, np.zeros((n, 3)), np.zeros(3))
+    return h[:, ::2]
+
+
+def test_nhc_residuals_follow_the_position_error_in_body_axes() -> None:
+    # A level machine heading north at constant speed, no attitude error: the residuals are
+    # the contact point's displacement error across (east = body x) and up (body z) since
+    # their reference, so δr − ζ keeps its start value while a velocity error moves both
+    # (a conservation of the two rows, whatever the interval; to the 10 nm the transport
+    # rate's turn of the attitude error, −[v̂×]ε, gives over 100 s).
+    v, dt, n = 0.15, 0.5, 200
+    c = np.eye(3)[None]
+    g = earth.gravity(LAT, 0.0)
+    phi, _ = eskf.transition(c, np.array([[0.0, 0.0, g]]), np.array([[0.0, v, 0.0]]),
+                             np.array([LAT]), np.zeros(1), dt, _params(), nhc_rows=_nhc_rows(1, c))
+    x = np.zeros(eskf.N_STATES)
+    x[0], x[2] = 0.01, -0.02  # position error at the reference
+    x[3], x[5] = 2e-4, -1e-4  # velocity error east, up
+    start = x[[0, 2]] - x[eskf.NHC]
+    for _ in range(n):
+        x = phi[0] @ x
+    assert x[[0, 2]] - x[eskf.NHC] == pytest.approx(start, rel=0.0, abs=1e-7)
+    # ... and the residuals grew by the velocity error times the time (to the Coriolis terms
+    # over 100 s; up also the gravity gradient's 2g/R δr_U, 2 %).
+    assert x[eskf.NHC.start] == pytest.approx(2e-4 * n * dt, rel=2e-3)
+    assert x[eskf.NHC.start + 1] == pytest.approx(-1e-4 * n * dt, rel=3e-2)
+
+
+def test_rebased_nhc_residuals_forget_their_value_and_start_with_the_wobble() -> None:
+    c = np.broadcast_to(np.eye(3), (2, 3, 3))
+    g = earth.gravity(LAT, 0.0)
+    phi, qd = eskf.transition(c, np.tile([0.0, 0.0, g], (2, 1)), np.zeros((2, 3)),
+                              np.full(2, LAT), np.zeros(2), 0.5, _params(),
+                              nhc_rows=_nhc_rows(2, c), nhc_rebase=np.array([True, False]),
+                              nhc_rebase_var=9e-6, nhc_q=np.full((2, 2), 1e-8))
+    cov = np.zeros((2, eskf.N_STATES, eskf.N_STATES))
+    for k in (3, 4, 5, eskf.NHC.start, eskf.NHC.start + 1):
+        cov[:, k, k] = 1e-2
+    new = eskf.propagate(cov, phi, qd)
+    i, j = eskf.NHC.start, eskf.NHC.start + 1
+    # ζ's increment over the interval is the velocity error's: 1e-2 × (0.5 s)² on top.
+    assert new[0, i, i] == pytest.approx(9e-6 + 1e-8 + 1e-2 * 0.25, rel=1e-6)
+    assert new[1, j, j] == pytest.approx(1e-2 + 1e-8 + 1e-2 * 0.25, rel=1e-6)
+    assert new[0, i, j] == pytest.approx(0.0, abs=1e-12)
