@@ -127,6 +127,7 @@ class _Job:
     calibrated: bool = False
     smooth: bool = False
     odo_scale_rw: float | None = None
+    nhc_wobble_m: float | None = None
 
 
 def run(
@@ -151,6 +152,7 @@ def run(
     calibrated: bool = False,
     smooth: bool = False,
     odo_scale_rw: float | None = None,
+    nhc_wobble_m: float | None = None,
 ) -> AidedResult:
     """Monte Carlo of the aided solution(s). Raises ``AidedSimError`` and the scenario's,
     preset's and filter's own errors for bad input.
@@ -167,7 +169,8 @@ def run(
     applies its ``[calibration] file``.
     ``smooth``: also the backward RTS smoother's solution (``nav.smoother.smooth``).
     ``odo_scale_rw``: the filter's odometer-scale random walk (1/√s) instead of the one
-    default (``eskf.ODO_SCALE_RW``).
+    default (``eskf.ODO_SCALE_RW``). ``nhc_wobble_m``: the filter's rack wobble (the NHC
+    residuals' 1σ, m) instead of the truth's (the odometer model's ``wobble_sd``).
     """
     if runs < 1:
         raise AidedSimError(f"runs must be ≥ 1, got {runs}")
@@ -179,7 +182,8 @@ def run(
     jobs = [
         _Job(scenario, preset, name, runs, seed, frozenset(kinds), odo_model, heading_sd_deg,
              align_s, fix_sd_m, rate_hz, static_lead_s, odo_scale_sd, layout,
-             true_layout, tuple(odometer_faults), calibrated, smooth, odo_scale_rw)
+             true_layout, tuple(odometer_faults), calibrated, smooth, odo_scale_rw,
+             nhc_wobble_m)
         for name in solutions
     ]
     n_workers = min(len(jobs), workers or os.cpu_count() or 1)
@@ -244,7 +248,8 @@ def _solve(job: _Job) -> tuple:
     kinds = job.kinds
     cfg = aided.AidingConfig(
         kinds=kinds,
-        nhc_wobble_m=max(odo_model.wobble_sd, WOBBLE_FLOOR_M),
+        nhc_wobble_m=max(odo_model.wobble_sd if job.nhc_wobble_m is None else job.nhc_wobble_m,
+                         WOBBLE_FLOOR_M),
         zupt_sd_mps=ZUPT_SD_MPS,
         odometer_sd_mps=max(odo_sd, 1e-4),
         odometer_noise_m=max(odo_model.noise_sd, 1e-4),

@@ -7,6 +7,7 @@ writable); 2 usage error (unknown scenario or preset, bad counts).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import math
@@ -123,6 +124,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="PER_SQRT_S",
         help="with --aiding: the filter's odometer-scale random walk (wear), 1/√s (default "
         "1e-5, the filter's; the slip while cutting is a state of its own)",
+    )
+    parser.add_argument(
+        "--wobble",
+        type=float,
+        metavar="M",
+        help="with --aiding: the rack's wobble, 1σ per axis of the contact point's lateral and "
+        "vertical deviation from the rack's line, in the simulated truth and the filter's NHC "
+        "(default: the --odometer model's, 0.003 for default, 0 for ideal)",
     )
     parser.add_argument("--list", action="store_true", help="list scenarios and error presets")
     # --scenario and --errors are required unless --list, which argparse cannot say: rewrite
@@ -272,8 +281,10 @@ def run(args: argparse.Namespace) -> int:
         return _run_aided(args, true_layout)
     if args.calibrated:
         return _usage("--calibrated applies to --aiding only (use --calibrate SECONDS here)")
-    if args.smooth or args.scale_rw is not None:
-        return _usage(f"{'--smooth' if args.smooth else '--scale-rw'} needs --aiding")
+    for opt, given in (("--smooth", args.smooth), ("--scale-rw", args.scale_rw is not None),
+                       ("--wobble", args.wobble is not None)):
+        if given:
+            return _usage(f"{opt} needs --aiding")
     if args.plot:
         try:
             _check_matplotlib()
@@ -327,10 +338,15 @@ def _run_aided(args: argparse.Namespace, true_layout: tuple | None) -> int:
         return _usage("--calibrate does not combine with --aiding (the filter aligns itself)")
     if args.scale_rw is not None and not (math.isfinite(args.scale_rw) and args.scale_rw >= 0):
         return _usage(f"--scale-rw must be ≥ 0, got {args.scale_rw}")
+    odo_model = odometer.get(args.odometer)
+    if args.wobble is not None:
+        if not (math.isfinite(args.wobble) and 0.0 <= args.wobble <= 1.0):
+            return _usage(f"--wobble must be within 0..1 m, got {args.wobble}")
+        odo_model = dataclasses.replace(odo_model, wobble_sd=args.wobble)
     try:
         res = sim_aided.run(
             args.scenario, args.errors, runs=args.runs, seed=args.seed, kinds=kinds,
-            odometer=args.odometer, heading_sd_deg=args.heading_sd, fix_sd_m=args.face_end_sd,
+            odometer=odo_model, heading_sd_deg=args.heading_sd, fix_sd_m=args.face_end_sd,
             true_layout=true_layout, calibrated=args.calibrated,
             smooth=args.smooth, odo_scale_rw=args.scale_rw,
         )
@@ -341,5 +357,6 @@ def _run_aided(args: argparse.Namespace, true_layout: tuple | None) -> int:
         obj["misalign"] = list(args.misalign)
     if args.calibrated:
         obj["calibrated"] = True
+    obj["wobble_m"] = odo_model.wobble_sd
     print(json.dumps(obj) if args.json else sim_aided.format_summary(obj))
     return 0

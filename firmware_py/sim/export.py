@@ -70,7 +70,9 @@ def to_recording(
         "samples": tr.n,
         "duration_s": tr.duration_s,
         "static_lead_s": tr.static_lead_s,
-        "odometer_model": {k: v for k, v in vars(odometer_model).items() if k != "lever_arm_m"},
+        # The export's truth is the scenario's own: no rack wobble (``sim.rack``) in it.
+        "odometer_model": {k: v for k, v in vars(odometer_model).items() if k != "lever_arm_m"}
+        | {"wobble_sd": 0.0},
         "truth_initial": {
             "heading_deg": float(ang[0, 0]),
             "pitch_deg": float(ang[0, 1]),

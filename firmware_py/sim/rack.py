@@ -26,8 +26,8 @@ import math
 
 import numpy as np
 
-from firmware_py.nav import earth
 from firmware_py.nav import attitude as att
+from firmware_py.nav import earth
 from firmware_py.recording import FaceEnd
 from firmware_py.sim import inverse
 from firmware_py.sim.scenarios import Trajectory
