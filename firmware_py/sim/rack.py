@@ -8,9 +8,11 @@ the rack it is, not of time. ``wobbled`` moves a trajectory's body by such a dev
 ``W(s) = (w_x(s), 0, w_z(s))`` in body axes, s the chainage (the whole body translates: no
 tilt), each component a cubic B-spline of independent normal knots every ``WOBBLE_STEP_M`` of
 chainage (C², so the IMU sees continuous accelerations; its 1σ along the travel within 2 % of
-the figure asked for; the knots' spacing is the odometer's rack-error's, ``odometer.NOISE_STEP_M``,
-the same rack: values a filter interval of travel apart are nearly independent). Exactly, with
-Ċ = C[ω_nb×]:
+the figure asked for). The knots are a quarter of a metre apart: the shoe's clearance taken up
+over a few teeth, a shaking of the body of 0.3–0.5 mg RMS at 0.15–0.2 m/s (at 5 cm it was
+6–11 mg, and the MPU-6050's roll error/σ rose to 2.7 with four units, not understood). Values a
+filter interval of travel apart are then correlated (ρ ≈ 0.9 at 0.15 m/s), which the NHC
+residuals' white measurement noise does not model. Exactly, with Ċ = C[ω_nb×]:
 
     Δd = C W − C₀ W₀,   Δv = C (ω × W + Ẇ),   Δv̇ = C (ω × (ω × W + Ẇ) + ω̇ × W + ω × Ẇ + Ẅ),
 
@@ -32,7 +34,7 @@ from firmware_py.recording import FaceEnd
 from firmware_py.sim import inverse
 from firmware_py.sim.scenarios import Trajectory
 
-WOBBLE_STEP_M = 0.05  # chainage between the spline's knots
+WOBBLE_STEP_M = 0.25  # chainage between the spline's knots
 # ∫₀¹ Σ B_m(t)² dt of the cubic B-spline: the mean variance of a unit-knot spline.
 _SPLINE_VAR = 2416.0 / 5040.0
 

@@ -4,6 +4,7 @@ machine stands, σ believable over seeds, and the offline ``navigate`` command."
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 import shutil
@@ -15,6 +16,7 @@ from firmware_py import cli
 from firmware_py.nav import aided as nav_aided
 from firmware_py.sim import aided, scenarios
 from firmware_py.sim import errors as sim_errors
+from firmware_py.sim import odometer as sim_odometer
 
 ALL = frozenset({"zupt", "nhc", "odometer", "fixes"})
 LEAD_S = 30.0
@@ -192,3 +194,23 @@ def test_navigate_refuses_a_sample_with_no_unit_fused(recording_dir, tmp_path, c
     err = capsys.readouterr().err
     assert rc == 2 and len(err.strip().splitlines()) == 1, err
     assert f"unit1.csv line 1502: t_s {float(t)!r}: no unit present and admitted" in err
+
+
+def test_height_and_across_sigma_stay_bounded_on_a_cruise_and_match_the_spread() -> None:
+    # A 180 s cruise at 3 m/min (9.5 m), noise-only units (`paper`), a perfect odometer and
+    # survey but the rack's 3 mm wobble: what holds height and across-track is the NHC. Its
+    # residuals are positions, so the σ stays bounded, where the velocity NHC's white noise
+    # (σ_v per interval) grew as σ_v √(Δt t): 1.9 cm at 2 mm/s by the end. The σ against the
+    # spread of 20 seeds' errors (the truth's own wobble, not the filter's model).
+    model = dataclasses.replace(sim_odometer.get("ideal"), wobble_sd=0.003)
+    res = aided.run("straight", "paper", runs=20, kinds=frozenset({"zupt", "nhc", "odometer"}),
+                    odometer=model, heading_sd_deg=0.0, static_lead_s=LEAD_S,
+                    solutions=("differential",))
+    err, sig = res.err["differential"], res.sigma["differential"]
+    k_mid = int(np.argmin(np.abs(res.t_s - (LEAD_S + 70.0))))  # a third into the cruise
+    for col, name in ((8, "up"), (10, "across")):
+        mid, end = (float(np.sqrt(np.mean(sig[:, k, col] ** 2))) for k in (k_mid, -1))
+        assert end < 0.01, f"{name}: σ {end:.4f} m at the end"
+        assert end < 1.2 * mid, f"{name}: σ grew from {mid:.4f} to {end:.4f} m"
+        ratio = math.sqrt(np.mean((err[:, -1, col] / sig[:, -1, col]) ** 2))
+        assert 0.6 < ratio < 1.5, f"{name}: normalised RMS {ratio:.2f} over 20 seeds"
