@@ -70,10 +70,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="1σ of the rack contact point's lateral and vertical deviation "
                         "from the rack's line, the NHC residuals' noise (default: the "
                         f"session's, else {aided.AidingConfig.nhc_wobble_m:g})")
-    parser.add_argument("--nhc-wobble-length", type=float, default=None, metavar="M",
-                        help="the travel over which the wobble is new: one independent look "
-                        "at it per this much (default: the session's, else "
-                        f"{aided.AidingConfig.nhc_wobble_length_m:g})")
     parser.add_argument("--odometer-sd", type=float, default=None, metavar="M/S",
                         help="sd of the odometer's speed over one filter interval (its health "
                         "tests)")
@@ -98,9 +94,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 DEFAULTS = {"aiding": "zupt,nhc,odometer,fixes", "errors": "adis16448", "align_s": 10.0,
-            "nhc_wobble": aided.AidingConfig.nhc_wobble_m,
-            "nhc_wobble_length": aided.AidingConfig.nhc_wobble_length_m,
-            "odometer_sd": 0.01, "scale_sd": 0.01,
+            "nhc_wobble": aided.AidingConfig.nhc_wobble_m, "odometer_sd": 0.01, "scale_sd": 0.01,
             "odometer_noise": aided.AidingConfig.odometer_noise_m,
             "slip_sd": eskf.ODO_SLIP_SIGMA, "slip_tau": eskf.ODO_SLIP_TAU_S}
 
@@ -143,7 +137,6 @@ def run(args: argparse.Namespace) -> int:
         return _usage(f"--errors: unknown preset {args.errors!r} "
                       f"(choose from: {', '.join(sim_errors.PRESETS)})")
     for opt, v in (("--align-s", args.align_s), ("--nhc-wobble", args.nhc_wobble),
-                   ("--nhc-wobble-length", args.nhc_wobble_length),
                    ("--odometer-sd", args.odometer_sd), ("--scale-sd", args.scale_sd),
                    ("--odometer-noise", args.odometer_noise), ("--slip-tau", args.slip_tau)):
         if not (math.isfinite(v) and v > 0):
@@ -161,7 +154,7 @@ def run(args: argparse.Namespace) -> int:
         traj = navigate(rec, kinds, args.errors, args.align_s, args.nhc_wobble, args.odometer_sd,
                         args.scale_sd, smooth=args.smooth, every_sample=args.every_sample,
                         odometer_noise=args.odometer_noise, slip_sd=args.slip_sd,
-                        slip_tau=args.slip_tau, nhc_wobble_length=args.nhc_wobble_length,
+                        slip_tau=args.slip_tau,
                         say=say)
     except (NavError, ValueError) as exc:
         return _usage(str(exc))
@@ -190,7 +183,6 @@ def navigate(
     odometer_noise: float = aided.AidingConfig.odometer_noise_m,
     slip_sd: float = eskf.ODO_SLIP_SIGMA,
     slip_tau: float = eskf.ODO_SLIP_TAU_S,
-    nhc_wobble_length: float = aided.AidingConfig.nhc_wobble_length_m,
 ) -> np.ndarray:
     """The aided solution of a recording → (E, 18) rows of ``TRAJECTORY_COLUMNS``, one per
     filter interval; ``smooth``: the smoothed solution and 1σ (``nav.smoother``). ``say``
@@ -238,8 +230,7 @@ def navigate(
         if steps.size:
             count_m = float(steps.min())
     cfg = aided.AidingConfig(
-        kinds=kinds, nhc_wobble_m=nhc_wobble, nhc_wobble_length_m=nhc_wobble_length,
-        odometer_sd_mps=odometer_sd,
+        kinds=kinds, nhc_wobble_m=nhc_wobble, odometer_sd_mps=odometer_sd,
         odometer_noise_m=odometer_noise, lever_arm_m=tuple(float(x) for x in rec.odometer_lever_arm_m),
         odometer_count_m=count_m,
         face_ends=rec.face_ends if "fixes" in kinds else (),

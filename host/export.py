@@ -302,7 +302,6 @@ def meta_json(doc: dict[str, Any], rate_hz: float, run: Run, session: Path, odom
     # kept as it was so that navigate says it needs a wobble.
     if "nhc_wobble_m" in ai:
         meta["navigate"]["nhc_wobble"] = ai["nhc_wobble_m"]
-        meta["navigate"]["nhc_wobble_length"] = ai["nhc_wobble_length_m"]
     elif "nhc_sd_mps" in ai:
         meta["navigate"]["nhc_sd"] = ai["nhc_sd_mps"]
     # A session of before the odometer's distance update has none of these: navigate's own.

@@ -182,7 +182,6 @@ class AidingSettings:
     # The rack contact point's lateral and vertical wobble about the rack's line (m, 1σ):
     # the NHC residuals' noise.
     nhc_wobble_m: float = _NAV.nhc_wobble_m
-    nhc_wobble_length_m: float = _NAV.nhc_wobble_length_m  # the travel per independent look
     odometer_sd_mps: float = _NAV.odometer_sd_mps
     still_window_s: float = _NAV.still_window_s
     heading_sd_deg: float = HEADING_SD_DEG
@@ -257,7 +256,6 @@ class Config:
             kinds=frozenset(a.kinds),
             filter_rate_hz=a.filter_rate_hz,
             nhc_wobble_m=a.nhc_wobble_m,
-            nhc_wobble_length_m=a.nhc_wobble_length_m,
             odometer_sd_mps=a.odometer_sd_mps,
             odometer_noise_m=a.odometer_noise_m,
             lever_arm_m=self.odometer.lever_arm_m,
@@ -342,8 +340,7 @@ class Config:
                          "in_raw_frames": odometer_read},
             "aiding": {
                 "kinds": list(a.kinds), "filter_rate_hz": a.filter_rate_hz,
-                "nhc_wobble_m": a.nhc_wobble_m,
-                "nhc_wobble_length_m": a.nhc_wobble_length_m, "odometer_sd_mps": a.odometer_sd_mps,
+                "nhc_wobble_m": a.nhc_wobble_m, "odometer_sd_mps": a.odometer_sd_mps,
                 "still_window_s": a.still_window_s, "heading_sd_deg": a.heading_sd_deg,
                 "fix_window_m": a.fix_window_m, "web_enu_m": list(a.web_enu_m),
                 "errors": a.errors, "scale_sd": a.scale_sd,
@@ -656,8 +653,6 @@ def _aiding(t: _Table, odometer: OdometerConfig, loop: LoopConfig,
         kinds=kinds,
         filter_rate_hz=t.number("filter_rate_hz", _NAV.filter_rate_hz, hi=loop.rate_hz, **pos),
         nhc_wobble_m=t.number("nhc_wobble_m", _NAV.nhc_wobble_m, hi=1.0, **pos),
-        nhc_wobble_length_m=t.number("nhc_wobble_length_m", _NAV.nhc_wobble_length_m, hi=100.0,
-                                     **pos),
         odometer_sd_mps=t.number("odometer_sd_mps", _NAV.odometer_sd_mps, hi=10.0, **pos),
         still_window_s=t.number("still_window_s", _NAV.still_window_s, hi=60.0, **pos),
         heading_sd_deg=t.number("heading_sd_deg", HEADING_SD_DEG, hi=180.0, **pos),

@@ -11,8 +11,8 @@ chainage (C², so the IMU sees continuous accelerations; its 1σ along the trave
 the figure asked for). The knots are a quarter of a metre apart: the shoe's clearance taken up
 over a few teeth, a shaking of the body of 0.3–0.5 mg RMS at 0.15–0.2 m/s (at 5 cm it was
 6–11 mg, and the MPU-6050's roll error/σ rose to 2.7 with four units, not understood). Values a
-filter interval of travel apart are then correlated (ρ ≈ 0.9 at 0.15 m/s): the NHC counts one
-independent look per ``WOBBLE_LENGTH_M`` of travel (``nav.aided.AidingConfig``). Exactly, with Ċ = C[ω_nb×]:
+filter interval of travel apart are then correlated (ρ ≈ 0.9 at 0.15 m/s), which the NHC
+residuals' white measurement noise does not model. Exactly, with Ċ = C[ω_nb×]:
 
     Δd = C W − C₀ W₀,   Δv = C (ω × W + Ẇ),   Δv̇ = C (ω × (ω × W + Ẇ) + ω̇ × W + ω × Ẇ + Ẅ),
 

@@ -89,7 +89,6 @@ lever_arm_m = [-0.5, 2.0, -0.8]
 kinds = ["nhc", "odometer", "fixes", "zupt"]
 filter_rate_hz = 5.0
 nhc_wobble_m = 0.004
-nhc_wobble_length_m = 0.8
 odometer_sd_mps = 0.015
 odometer_noise_m = 0.003
 slip_sd = 0.01
@@ -104,7 +103,7 @@ web_enu_m = [0.0, 0.8, 0.0]
     assert (cfg.aiding.slip_sd, cfg.aiding.slip_tau_s) == (0.01, 30.0)  # the filter's
     assert cfg.to_aiding_config() == aided.AidingConfig(
         kinds=frozenset({"zupt", "nhc", "odometer", "fixes"}),
-        filter_rate_hz=5.0, nhc_wobble_m=0.004, nhc_wobble_length_m=0.8, odometer_sd_mps=0.015, odometer_noise_m=0.003,
+        filter_rate_hz=5.0, nhc_wobble_m=0.004, odometer_sd_mps=0.015, odometer_noise_m=0.003,
         lever_arm_m=(-0.5, 2.0, -0.8), still_window_s=1.5, fix_window_m=20.0,
         web_enu_m=(0.0, 0.8, 0.0), odometer_count_m=0.0025,
         face_ends=(aided.FaceEnd("maingate", 0.0, (0.0, 0.0, 0.0), 0.05),
@@ -122,7 +121,6 @@ web_enu_m = [0.0, 0.8, 0.0]
     ('[aiding]\nkinds = ["nhc", "nhc"]\n', "aiding.kinds[1]: 'nhc' listed twice"),
     ('[aiding]\nnhc_wobble_m = 0\n', "aiding.nhc_wobble_m: 0 out of range (must be > 0)"),
     ('[aiding]\nnhc_wobble_m = 2\n', "aiding.nhc_wobble_m: 2 out of range (must be ≤ 1)"),
-    ('[aiding]\nnhc_wobble_length_m = 0\n', "aiding.nhc_wobble_length_m: 0 out of range"),
     ('[aiding]\nnhc_sd_mps = 0.02\n',
      "aiding.nhc_sd_mps: replaced by nhc_wobble_m (m): the NHC is a position residual"),
     ('[aiding]\nodometer_sd_mps = -1\n', "aiding.odometer_sd_mps: -1 out of range"),
