@@ -74,8 +74,7 @@ def _data(minutes: float, seed: int):
 
 def _ours(rec: recording.Recording) -> np.ndarray:
     odo_sd = math.sqrt(2.0 * 0.002**2 + 0.001**2 / 6.0) / EPOCH_S
-    # The recording is the scenario's own (no rack wobble): the NHC's figure at the floor.
-    return nav_cli.navigate(rec, KINDS, "adis16448", 10.0, sim_aided.WOBBLE_FLOOR_M, odo_sd, 0.01)
+    return nav_cli.navigate(rec, KINDS, "adis16448", 10.0, sim_aided.NHC_SD_MPS, odo_sd, 0.01)
 
 
 def _pyins_inputs(truth: scenarios.Trajectory, rec: recording.Recording, n: int):

@@ -68,9 +68,6 @@ class AidingConfig:
     # The rack contact point's lateral and vertical deviation from the rack's line (m, 1σ):
     # the NHC residuals' noise. A real conveyor's (guide clearance, pan joints) by default.
     nhc_wobble_m: float = 0.01
-    # The travel over which the wobble is new (∫ of its correlation along the rack): an
-    # interval that moved Δs < this sees the same wobble again, its variance × this / Δs.
-    nhc_wobble_length_m: float = 0.5
     odometer_sd_mps: float = 0.01
     lever_arm_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # odometer contact point, body
     nhc_lever_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the point with no sideways motion
@@ -108,8 +105,7 @@ class AidingConfig:
                 f"aiding: unknown kind {min(unknown)!r} "
                 f"(choose from {', '.join(aiding.AIDING_KINDS)} or none)"
             )
-        for name in ("filter_rate_hz", "zupt_sd_mps", "nhc_wobble_m", "nhc_wobble_length_m",
-                     "odometer_sd_mps",
+        for name in ("filter_rate_hz", "zupt_sd_mps", "nhc_wobble_m", "odometer_sd_mps",
                      "still_window_s", "fix_window_m", "still_gyro_rps", "still_accel_mps2",
                      "odometer_fault_s", "odometer_slip_window_s", "odometer_probation_s",
                      "odometer_count_m", "odometer_noise_m"):
@@ -495,13 +491,7 @@ class Navigator:
             applied = np.zeros(r, dtype=bool)
             if moving.any():
                 m = aiding.nhc_residual(self.nhc_x, cfg.nhc_wobble_m)
-                # The measurement noise is a function of travel, correlated over
-                # ``nhc_wobble_length_m``: one independent look per that much travel, so an
-                # interval that moved Δs carries Δs / length of one (the white noise of the
-                # same density as the correlated one sampled densely).
-                ds = np.maximum(np.abs(v_fwd_mean) * self.epoch_s, 1e-6 * cfg.nhc_wobble_length_m)
-                var = m.var[None, :] * np.maximum(1.0, cfg.nhc_wobble_length_m / ds)[:, None]
-                applied = self._apply("nhc", m.z, m.h, var, moving)
+                applied = self._apply("nhc", m.z, m.h, m.var, moving)
                 acted |= ACT_NHC * applied
             # As the odometer's: a moving interval that did not apply the residuals (gated)
             # re-references them; a stand neither applies nor re-references (the wobble is a

@@ -63,8 +63,8 @@ class Recorder:
     """What the smoother needs of each filter interval of a ``Navigator`` (module doc).
 
     Set ``navigator.recorder = Recorder(navigator)`` before the first interval; the navigator
-    then calls ``prior``, ``feedback`` and ``posterior`` every interval. About 3.5 kB (440
-    numbers) per run and interval (a 62-minute pass at 2 Hz: 26 MB per run).
+    then calls ``prior``, ``feedback`` and ``posterior`` every interval. About 3.3 kB (419
+    numbers) per run and interval (a 62-minute pass at 2 Hz: 25 MB per run).
     """
 
     def __init__(self, nav: aided.Navigator) -> None:

@@ -250,7 +250,6 @@ def _solve(job: _Job) -> tuple:
         kinds=kinds,
         nhc_wobble_m=max(odo_model.wobble_sd if job.nhc_wobble_m is None else job.nhc_wobble_m,
                          WOBBLE_FLOOR_M),
-        nhc_wobble_length_m=rack.WOBBLE_LENGTH_M,
         zupt_sd_mps=ZUPT_SD_MPS,
         odometer_sd_mps=max(odo_sd, 1e-4),
         odometer_noise_m=max(odo_model.noise_sd, 1e-4),

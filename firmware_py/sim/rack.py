@@ -35,8 +35,6 @@ from firmware_py.sim import inverse
 from firmware_py.sim.scenarios import Trajectory
 
 WOBBLE_STEP_M = 0.25  # chainage between the spline's knots
-# ∫ ρ(Δs) dΔs of the spline's correlation: the travel per independent look at the wobble.
-WOBBLE_LENGTH_M = WOBBLE_STEP_M / (2416.0 / 5040.0)
 # ∫₀¹ Σ B_m(t)² dt of the cubic B-spline: the mean variance of a unit-knot spline.
 _SPLINE_VAR = 2416.0 / 5040.0
 

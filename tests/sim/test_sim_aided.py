@@ -181,22 +181,6 @@ def test_navigate_without_odometer_refuses_zupt(recording_dir, tmp_path, capsys)
     assert rc == 2 and "odometer" in err and len(err.strip().splitlines()) == 1
 
 
-def test_navigate_refuses_a_velocity_nhc_sessions_sd(recording_dir, tmp_path, capsys) -> None:
-    # A session exported before the NHC became a position residual names its sd (m/s) in
-    # its navigate settings: meaningless now, so navigate asks for the wobble, one line.
-    d = tmp_path / "old"
-    shutil.copytree(recording_dir, d)
-    meta = json.loads((d / "meta.json").read_text())
-    meta["navigate"] = {"nhc_sd": 0.02}
-    (d / "meta.json").write_text(json.dumps(meta))
-    rc = cli.main(["navigate", str(d), "--out", str(tmp_path / "o"), "--quiet"])
-    err = capsys.readouterr().err
-    assert rc == 2 and len(err.strip().splitlines()) == 1
-    assert "navigate.nhc_sd: the NHC is a position residual now; give --nhc-wobble M" in err
-    assert cli.main(["navigate", str(d), "--out", str(tmp_path / "o"), "--quiet", "--aiding",
-                     "nhc", "--nhc-wobble", "0.003"]) == 0
-
-
 def test_navigate_refuses_a_sample_with_no_unit_fused(recording_dir, tmp_path, capsys) -> None:
     # The service holds its solution in a cycle with no unit usable: not reproduced offline,
     # so navigate names the sample rather than bridging it.

@@ -25,7 +25,7 @@ def test_the_wobble_is_a_bounded_deviation_of_the_stated_size(moved) -> None:
     moving = np.linalg.norm(truth.v_enu, axis=1) > 0.0
     assert np.abs(dev[:, 1]).max() < 1e-12  # never along the track
     sd = dev[moving][:, ::2].std(axis=0)
-    assert 0.0022 < sd.min() and sd.max() < 0.0038  # 3 mm, over 9.5 m: 38 knots
+    assert 0.0025 < sd.min() and sd.max() < 0.0035  # 3 mm, over 9.5 m of knots 5 cm apart
     assert np.abs(dev).max() < 6 * 0.003 * math.sqrt(2.0)  # bounded: no random walk
     # Standing, the machine still stands exactly still.
     assert np.all(w.v_enu[~moving] == 0.0)
@@ -35,8 +35,8 @@ def test_the_wobbled_truth_is_one_trajectory_with_its_imu_samples(moved) -> None
     # The strapdown fed the wobbled truth's ideal body outputs reproduces its position (a
     # round trip: the wobble's velocity and acceleration are the derivatives of its position,
     # and the IMU samples those of the whole motion); without the wobble in the samples it
-    # would be the wobble's millimetres off. (What is left, µm over 200 s, is the 100 Hz
-    # integration of the whole motion.)
+    # would be the wobble's millimetres off. (What is left, 25 µm over 200 s, is the 100 Hz
+    # integration of the wobble's accelerations: at 400 Hz it is 3 µm.)
     truth, w = moved
     base = inverse.body_outputs(truth)
     g, a = inverse.body_outputs(w)[0], inverse.body_outputs(w)[2]
