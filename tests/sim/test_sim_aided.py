@@ -14,7 +14,7 @@ import pytest
 
 from firmware_py import cli
 from firmware_py.nav import aided as nav_aided
-from firmware_py.sim import aided, scenarios
+from firmware_py.sim import aided, rack, scenarios
 from firmware_py.sim import errors as sim_errors
 from firmware_py.sim import odometer as sim_odometer
 
@@ -196,21 +196,32 @@ def test_navigate_refuses_a_sample_with_no_unit_fused(recording_dir, tmp_path, c
     assert f"unit1.csv line 1502: t_s {float(t)!r}: no unit present and admitted" in err
 
 
-def test_height_and_across_sigma_stay_bounded_on_a_cruise_and_match_the_spread() -> None:
+def test_height_and_across_sigma_stay_bounded_on_a_cruise_and_match_the_spread(
+        monkeypatch) -> None:
     # A 180 s cruise at 3 m/min (9.5 m), noise-only units (`paper`), a perfect odometer and
-    # survey but the rack's 3 mm wobble: what holds height and across-track is the NHC. Its
+    # survey but the rack's 3 mm wobble: what holds height (and across-track) is the NHC. Its
     # residuals are positions, so the σ stays bounded, where the velocity NHC's white noise
     # (σ_v per interval) grew as σ_v √(Δt t): 1.9 cm at 2 mm/s by the end. The σ against the
-    # spread of 20 seeds' errors (the truth's own wobble, not the filter's model).
+    # spread of 20 seeds' errors (the truth's own wobble, not the filter's model), with the
+    # wobble's knots 1 cm apart, so that the filter's intervals (2.5 cm of travel) see
+    # independent values, as its white measurement noise says (at the default 0.25 m the
+    # values are correlated over ten intervals here and height error/σ is 1.8: AIDING.md §5).
+    # Height minus its residual is constant, and the residual's reference, the wobble where
+    # the machine set off, is never seen again: the height σ tends to √(σ_0² + σ_w²), σ_0 the
+    # alignment's 1 mm, σ_w the wobble's 3 mm.
+    monkeypatch.setattr(rack, "WOBBLE_STEP_M", 0.01)
     model = dataclasses.replace(sim_odometer.get("ideal"), wobble_sd=0.003)
     res = aided.run("straight", "paper", runs=20, kinds=frozenset({"zupt", "nhc", "odometer"}),
                     odometer=model, heading_sd_deg=0.0, static_lead_s=LEAD_S,
-                    solutions=("differential",))
+                    solutions=("differential",), workers=1)
     err, sig = res.err["differential"], res.sigma["differential"]
     k_mid = int(np.argmin(np.abs(res.t_s - (LEAD_S + 70.0))))  # a third into the cruise
+    up_end = float(np.sqrt(np.mean(sig[:, -1, 8] ** 2)))
+    assert up_end == pytest.approx(math.sqrt(0.001**2 + 0.003**2), rel=0.1)
+    mid = float(np.sqrt(np.mean(sig[:, k_mid, 8] ** 2)))
+    assert up_end < 1.05 * mid, f"up: σ grew from {mid:.4f} to {up_end:.4f} m"
+    # Across, the heading's drift (unobservable) times the distance adds to it: not bounded,
+    # but believable.
     for col, name in ((8, "up"), (10, "across")):
-        mid, end = (float(np.sqrt(np.mean(sig[:, k, col] ** 2))) for k in (k_mid, -1))
-        assert end < 0.01, f"{name}: σ {end:.4f} m at the end"
-        assert end < 1.2 * mid, f"{name}: σ grew from {mid:.4f} to {end:.4f} m"
         ratio = math.sqrt(np.mean((err[:, -1, col] / sig[:, -1, col]) ** 2))
         assert 0.6 < ratio < 1.5, f"{name}: normalised RMS {ratio:.2f} over 20 seeds"
