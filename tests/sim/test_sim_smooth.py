@@ -125,8 +125,9 @@ def test_the_recording_is_what_the_filter_computed(monkeypatch) -> None:
         g[:, eskf.BA, eskf.BA] = rec._reset[k].reshape(-1, 3, 3)
         np.testing.assert_allclose(np.einsum("rij,rjk->rik", g, g.transpose(0, 2, 1)),
                                    np.broadcast_to(np.eye(eskf.N_STATES), g.shape), atol=1e-12)
+        # (atol: the rounding of P's largest entries, 1e-3 × 2e-16, where entries cancel)
         np.testing.assert_allclose(p_pri, g @ rec.p_prior[k] @ g.transpose(0, 2, 1), rtol=1e-8,
-                                   atol=1e-18)
+                                   atol=1e-17)
         dx = rec.feedback_sum(k)
         np.testing.assert_allclose(dx[:, eskf.POS], rec.d_prior[k] - nom["d"][:, k],
                                    atol=1e-12)
