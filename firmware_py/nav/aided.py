@@ -206,8 +206,9 @@ def bias_reset_rotation(c_bn: np.ndarray, d_eps: np.ndarray) -> np.ndarray:
 
 def tilt_turn_noise(turn: np.ndarray, c_bn: np.ndarray, level_bias_sd: float) -> np.ndarray:
     """(R,3,3) the accelerometer bias error's variance added over an interval in which the
-    heading's variance grew by ``turn[:, 0]`` and the tilt's (E + N) by ``turn[:, 1]``
-    (rad², the propagation's growth), ``c_bn`` (R,3,3) the attitude.
+    attitude error's change (the wander θ = ε_k+1 − ε_k of the propagation) has the variance
+    ``turn[:, 0]`` about the vertical and ``turn[:, 1]`` in tilt (E + N), rad², ``c_bn``
+    (R,3,3) the attitude.
 
     Why: the levelling hides the horizontal bias b_h (1σ ``level_bias_sd``) in the tilt,
     ``[gⁿ×]ε = Ĉδb_a``. A wander θ of the attitude error turns the estimate's axes, and
@@ -471,10 +472,11 @@ class Navigator:
                                   odo_row, rebase, self._odo_var,
                                   nhc_rows, nhc_rebase, self._nhc_var)
         prior = eskf.propagate(self.cov, phi, qd)
-        # The heading's and the tilt's wander over the interval (their variances' growth).
-        turn = np.maximum(np.stack(
-            (prior[:, 8, 8] - self.cov[:, 8, 8],
-             prior[:, 6, 6] + prior[:, 7, 7] - self.cov[:, 6, 6] - self.cov[:, 7, 7]), -1), 0.0)
+        # The heading's and the tilt's wander over the interval: the variance of ε's change.
+        d_att = phi[:, eskf.ATT, :].copy()
+        d_att[:, :, eskf.ATT] -= np.eye(3)
+        wander = d_att @ self.cov @ d_att.transpose(0, 2, 1) + qd[:, eskf.ATT, eskf.ATT]
+        turn = np.stack((wander[:, 2, 2], wander[:, 0, 0] + wander[:, 1, 1]), -1)
         prior[:, eskf.BA, eskf.BA] += tilt_turn_noise(turn, c_bn, self.params.level_bias_sd)
         self.cov = prior
         if self.recorder is not None:
