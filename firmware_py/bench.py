@@ -420,8 +420,10 @@ def run_once(inputs: BenchInputs, chip: str, *, out_dir: Path, realtime: bool, a
                         raw_rate_hz=raw_rate_hz),
             "bench.toml")
         clock: Any = SystemClock() if realtime else VirtualClock()
-        # The reference's t = 0 is now; the service's own clock starts with start() below, a
-        # few µs later (nothing here sleeps), so pose.csv's t_s is on the reference's clock.
+        # The reference's t = 0 is now; the service's own clock starts with start() below. On
+        # virtual time that is the same instant; in real time the set-up between takes wall
+        # time (the odometer's reads over the whole pass: ≈ 0.2 s), so the pose times are put
+        # on the reference's clock by the service's start instant (``t_start_ns``).
         t0_ns = clock.monotonic_ns()
         names = [u.name for u in config.units]
         sources = dict(zip(names, (
@@ -502,6 +504,7 @@ def run_once(inputs: BenchInputs, chip: str, *, out_dir: Path, realtime: bool, a
     res.frames_received = int(dec.get("frames", 0))
     res.crc_errors = int(dec.get("crc_errors", 0))
     pose = load_pose(out_dir)
+    pose["t_s"] = pose["t_s"] + (service.t_start_ns - t0_ns) / 1e9
     res.pose_frames = len(pose["seq"])
     if res.pose_frames == 0:
         raise BenchError("telemetry-log recorded no pose frames")

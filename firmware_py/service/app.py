@@ -238,6 +238,11 @@ class Service:
         """Frames handed to the writer so far (every type; exact below 2³² of each)."""
         return sum(self._seq.values())
 
+    @property
+    def t_start_ns(self) -> int:
+        """The clock's reading at ``start``: the frames' ``t_ms`` count from it."""
+        return self._t_start_ns
+
     def _t_ms(self, now_ns: int) -> int:
         return ((now_ns - self._t_start_ns) // 1_000_000) & U32
 
