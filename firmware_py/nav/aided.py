@@ -188,7 +188,7 @@ def bias_reset_rotation(c_bn: np.ndarray, d_eps: np.ndarray) -> np.ndarray:
     """(R,3,3) ``exp([(Ĉᵀ dε)×])``: the feedback's bias reset. After the feedback rotates the
     attitude ``c_bn`` by ``−d_eps`` (R,3), the accelerometer bias error is re-expressed so that
     its nav-axes effect ``Ĉ δb_a`` is what it was, ``δb_a ← exp([(Ĉᵀ dε)×]) δb_a``
-    (``rotate_bias_error`` applies it to the covariance).
+    (``rotate_error`` on the ``eskf.BA`` block applies it to the covariance).
 
     Why: without a rotation of the body the levelled tilt and the horizontal bias are one
     unobservable direction, ``[gⁿ×]ε = Ĉδb_a``. Exactly, a feedback changes the nav-axes
@@ -225,12 +225,6 @@ def tilt_turn_noise(turn: np.ndarray, c_bn: np.ndarray, level_bias_sd: float) ->
     vert = up[:, :, None] * up[:, None, :]
     return level_bias_sd**2 * (turn[:, 0, None, None] * (np.eye(3) - vert)
                                + turn[:, 1, None, None] * vert)
-
-
-def rotate_bias_error(cov: np.ndarray, rot: np.ndarray) -> np.ndarray:
-    """``G P Gᵀ`` with G the identity but for the accelerometer bias block ``rot`` (R,3,3):
-    only the bias rows and columns change."""
-    return rotate_error(cov, eskf.BA, rot)
 
 
 def velocity_reset_rotation(d_eps: np.ndarray) -> np.ndarray:
@@ -484,18 +478,18 @@ class Navigator:
                                 nhc_rows, nhc_rebase)
         yield
 
-        # The contact point's forward speed at every sample of the interval (trapezoid mean).
+        # The body velocity at every sample of the interval, once for both contact points.
         c_all = att.dcm_from_quat_array(hist.q.reshape(-1, 4)).reshape(r, c + 1, 3, 3)
-        lever_rate = np.cross(omega_nb0, lever)[:, 1]
-        v_fwd = np.einsum("rkj,rkj->rk", c_all[:, :, :, 1], hist.v_enu) + lever_rate[:, None]
-        v_fwd_mean = 0.5 * (v_fwd[:, 0] + v_fwd[:, -1] + 2.0 * v_fwd[:, 1:-1].sum(1)) / c
+        v_body = np.einsum("rkji,rkj->rki", c_all, hist.v_enu)
+        # The odometer's contact point: forward speed, its trapezoid mean and its end.
+        v_fwd = v_body[:, :, 1] + np.cross(omega_nb0, lever)[:, None, 1]
+        v_fwd_mean = _trapezoid_mean(v_fwd)
         v_fwd_end = v_fwd[:, -1]
         if "nhc" in cfg.kinds:
             # The residuals' nominal: the contact point's lateral and vertical displacement.
-            v_side = np.einsum("rkjm,rkj->rkm", c_all[:, :, :, ::2], hist.v_enu) + np.cross(
-                omega_nb0, nhc_lever)[:, None, ::2]
-            side = 0.5 * (v_side[:, 0] + v_side[:, -1] + 2.0 * v_side[:, 1:-1].sum(1)) / c
-            self.nhc_x = np.where(self._nhc_rebase[:, None], 0.0, self.nhc_x) + side * self.epoch_s
+            v_side = v_body[:, :, ::2] + np.cross(omega_nb0, nhc_lever)[:, None, ::2]
+            self.nhc_x = (np.where(self._nhc_rebase[:, None], 0.0, self.nhc_x)
+                          + _trapezoid_mean(v_side) * self.epoch_s)
 
         # Stand-still: the odometer and the inertial test together, and only from an
         # odometer that is admitted and consistent with the filter this interval.
@@ -801,7 +795,7 @@ class Navigator:
         v_rot = velocity_reset_rotation(dx[:, eskf.ATT])
         if self.recorder is not None:
             self.recorder.feedback(dx, rot, v_rot)
-        self.cov = rotate_error(rotate_bias_error(self.cov, rot), eskf.VEL, v_rot)
+        self.cov = rotate_error(rotate_error(self.cov, eskf.BA, rot), eskf.VEL, v_rot)
         for k, x in feed_back({k: getattr(self, k) for k in NOMINAL_KEYS}, dx).items():
             setattr(self, k, x)
 
@@ -822,6 +816,11 @@ class Navigator:
             )
             for i in range(self.r)
         ]
+
+
+def _trapezoid_mean(x: np.ndarray) -> np.ndarray:
+    """The trapezoid mean over axis 1 of an interval's samples, both ends included."""
+    return 0.5 * (x[:, 0] + x[:, -1] + 2.0 * x[:, 1:-1].sum(1)) / (x.shape[1] - 1)
 
 
 class StageRunner:

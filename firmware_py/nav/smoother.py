@@ -88,7 +88,7 @@ class Recorder:
               h: np.ndarray, odo_row: np.ndarray | None = None,
               odo_rebase: np.ndarray | None = None, turn: np.ndarray | None = None,
               nhc_rows: np.ndarray | None = None, nhc_rebase: np.ndarray | None = None) -> None:
-        """The interval's ``eskf.transition`` inputs and the attitude variance's growth
+        """The interval's ``eskf.transition`` inputs and the attitude error's wander variance
         ``turn`` (``aided.tilt_turn_noise``); starts the interval's feedback sum."""
         row = np.zeros((self.r, N)) if odo_row is None else odo_row
         reb = np.zeros(self.r) if odo_rebase is None else odo_rebase.astype(float)

@@ -57,8 +57,8 @@ def test_a_tilt_feedback_leaves_the_levelled_direction_unobservable() -> None:
     kept = _combination_sd(start.cov, c1, g)
     assert kept[2] > 0.5 * np.linalg.norm(d_eps) * bias_sd / math.sqrt(2.0) > 3.0 * floor
     # ...re-expressed by the feedback, the direction stays unobservable.
-    reset = aided.rotate_bias_error(start.cov[None],
-                                    aided.bias_reset_rotation(c0[None], d_eps[None]))[0]
+    reset = aided.rotate_error(start.cov[None], eskf.BA,
+                               aided.bias_reset_rotation(c0[None], d_eps[None]))[0]
     assert _combination_sd(reset, c1, g).max() < 1.05 * floor
     # A rotation of the bias error only: its size and the tilt's σ are what they were.
     assert np.trace(reset[eskf.BA, eskf.BA]) == pytest.approx(np.trace(start.cov[eskf.BA, eskf.BA]))
