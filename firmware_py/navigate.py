@@ -339,8 +339,7 @@ class _Cycles:
 
     def end_alignment(self, say: Callable[[str], None]) -> None:
         """The alignment is the first stand (``Service._end_alignment_stand``)."""
-        self.residuals.end_interval(True)
-        if not self.residuals.end_stand():
+        if not self.residuals.end_alignment():
             say("alignment: too few cycles with every unit for the per-unit residuals")
 
     def end_interval(self, standing: bool) -> None:

@@ -485,6 +485,12 @@ class UnitResiduals:
         self._pend_n = 0
         return False if standing else self.end_stand()
 
+    def end_alignment(self) -> bool:
+        """The alignment's cycles close as the first stand (the service and ``navigate``).
+        Returns whether it had enough of them to give residuals."""
+        self.end_interval(True)
+        return self.end_stand()
+
     def end_stand(self) -> bool:
         """Close the current stand: blend its residuals into the held ones (class docstring)
         if it has ``min_samples`` cycles. Returns whether the held values changed."""

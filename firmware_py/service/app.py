@@ -513,8 +513,7 @@ class Service:
         unit's mounting error would be learned as that unit's gyro residual."""
         res = self.residuals
         assert res is not None
-        res.end_interval(True)
-        if not res.end_stand():
+        if not res.end_alignment():
             log.warning("alignment: fewer than %g s with every unit usable; per-unit residuals "
                         "not estimated (a unit dropping out shifts the fused solution by its "
                         "share)", UnitResiduals.MIN_STAND_S)
